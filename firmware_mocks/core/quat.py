@@ -1,0 +1,108 @@
+"""Small quaternion helpers for the mock flight core.
+
+Quaternions are numpy arrays (w, x, y, z), Hamilton product, and a quaternion ``q_W_B`` rotates
+body-frame vectors into the world frame: ``v_W = R(q_W_B) @ v_B``. In NED/FRD this is the same
+quaternion MAVLink calls "rotation from NED to body FRD" (the attitude of the body).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "canonical",
+    "conjugate",
+    "euler_zyx",
+    "from_axis_angle",
+    "from_euler_zyx",
+    "from_two_vectors",
+    "multiply",
+    "normalize",
+    "to_rotation_matrix",
+]
+
+Vec = NDArray[np.float64]
+
+
+def multiply(a: ArrayLike, b: ArrayLike) -> Vec:
+    """Hamilton product a ⊗ b."""
+    aw, ax, ay, az = np.asarray(a, dtype=float)
+    bw, bx, by, bz = np.asarray(b, dtype=float)
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def conjugate(q: ArrayLike) -> Vec:
+    """Conjugate (the inverse for a unit quaternion)."""
+    qa = np.asarray(q, dtype=float)
+    return np.array([qa[0], -qa[1], -qa[2], -qa[3]])
+
+
+def normalize(q: ArrayLike) -> Vec:
+    """Unit quaternion in the direction of ``q``; raises ValueError for a zero or non-finite input."""
+    qa = np.asarray(q, dtype=float)
+    n = float(np.linalg.norm(qa))
+    if not np.isfinite(n) or n < 1e-12:
+        raise ValueError(f"cannot normalise quaternion {qa!r}")
+    return qa / n
+
+
+def canonical(q: ArrayLike) -> Vec:
+    """The same rotation with a non-negative scalar part (shortest-path representative)."""
+    qa = np.asarray(q, dtype=float)
+    return -qa if qa[0] < 0.0 else qa.copy()
+
+
+def to_rotation_matrix(q: ArrayLike) -> Vec:
+    """Rotation matrix R with v_W = R @ v_B for q = q_W_B (unit quaternion)."""
+    w, x, y, z = np.asarray(q, dtype=float)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def from_axis_angle(axis: ArrayLike, angle_rad: float) -> Vec:
+    """Rotation of ``angle_rad`` about the unit vector ``axis``."""
+    ax = np.asarray(axis, dtype=float)
+    ax = ax / np.linalg.norm(ax)
+    h = 0.5 * angle_rad
+    return np.concatenate([[np.cos(h)], np.sin(h) * ax])
+
+
+def from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Vec:
+    """q = Rz(yaw) Ry(pitch) Rx(roll), the aerospace (3-2-1) convention used by MAVLink ATTITUDE."""
+    qz = from_axis_angle((0.0, 0.0, 1.0), yaw_rad)
+    qy = from_axis_angle((0.0, 1.0, 0.0), pitch_rad)
+    qx = from_axis_angle((1.0, 0.0, 0.0), roll_rad)
+    return multiply(multiply(qz, qy), qx)
+
+
+def euler_zyx(q: ArrayLike) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in rad of q = Rz(yaw) Ry(pitch) Rx(roll)."""
+    w, x, y, z = np.asarray(q, dtype=float)
+    roll = float(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+    pitch = float(np.arcsin(np.clip(2 * (w * y - x * z), -1.0, 1.0)))
+    yaw = float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    return roll, pitch, yaw
+
+
+def from_two_vectors(u: ArrayLike, v: ArrayLike) -> Vec | None:
+    """Shortest rotation taking unit vector u onto unit vector v, or None if they are antiparallel."""
+    ua = np.asarray(u, dtype=float)
+    va = np.asarray(v, dtype=float)
+    c = float(ua @ va)
+    if c < -1.0 + 1e-9:
+        return None
+    q = np.concatenate([[1.0 + c], np.cross(ua, va)])
+    return q / np.linalg.norm(q)
