@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "cross3",
     "skew",
     "vee",
     "quat_to_rot",
@@ -18,6 +19,13 @@ __all__ = [
 ]
 
 Vec = NDArray[np.float64]
+
+
+def cross3(a: Vec, b: Vec) -> Vec:
+    """a × b for 3-vectors (numpy.cross costs ~20× more on small arrays)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def skew(v: Vec) -> Vec:

@@ -1,0 +1,25 @@
+"""The software-in-the-loop plant: physics of the team, the object and the world, and its sensors."""
+
+from qmhil.plant.physics import (
+    ContactState,
+    ObjectMocap,
+    ObjectState,
+    Plant,
+    PlantState,
+    VehicleSensors,
+    VehicleState,
+    arm_ik,
+    initial_configuration,
+)
+
+__all__ = [
+    "ContactState",
+    "ObjectMocap",
+    "ObjectState",
+    "Plant",
+    "PlantState",
+    "VehicleSensors",
+    "VehicleState",
+    "arm_ik",
+    "initial_configuration",
+]
