@@ -32,8 +32,8 @@ def test_energy_conserved_without_damping_or_gravity():
         away = np.array([-0.2, 0.0, -0.1]) if i == 0 else np.array([0.2, 0.0, -0.1])  # leave the object
         vel = np.concatenate([away, rng.normal(size=3) * 0.05, rng.normal(size=2) * 0.3])
         vs.append(VehicleState(v.q, vel, np.zeros(4), v.a))
-    # contacts released, their anchors moved far behind each end-effector so the arms swing freely
-    free = tuple(ContactState(-100.0 * veh.normal_O, False, False, np.zeros(3), 0.0, 0.0, 0.0)
+    # contacts released, their anchors moved far beyond each end-effector so the arms swing freely
+    free = tuple(ContactState(100.0 * veh.normal_O, False, False, np.zeros(3), 0.0, 0.0, 0.0)
                  for veh in pl.vehicles)
     s = dataclasses.replace(s, vehicles=tuple(vs), contacts=free)
     e0 = pl.energy(s)
