@@ -224,8 +224,8 @@ class AgentGains:
     position_gain_per_s2: float = _chk(16.0, _nonneg, "a non-negative number")  # ours, on e_p
     omega_c_min_rad_s: float = _chk(1.0, _positive, "a positive number")
     omega_c_max_rad_s: float = _chk(10.0, _positive, "a positive number")
-    posture_stiffness: float = _chk(30.0, _nonneg, "a non-negative number")
-    posture_damping: float = _chk(8.0, _nonneg, "a non-negative number")
+    posture_stiffness: float = _chk(4.0, _nonneg, "a non-negative number")
+    posture_damping: float = _chk(4.0, _nonneg, "a non-negative number")
     max_tilt_rad: float = _chk(0.5, _positive, "a positive number")
     fdot_filter_hz: float = _chk(5.0, _positive, "a positive number")
 

@@ -18,7 +18,15 @@ from numpy.typing import NDArray
 
 from qmhil.config import VehicleConfig
 
-__all__ = ["QMModel", "Decomposition", "build_qm_model", "decompose", "coriolis_matrix_E", "ee_position", "inertia_decomposed"]
+__all__ = [
+    "QMModel",
+    "Decomposition",
+    "build_qm_model",
+    "decompose",
+    "coriolis_matrix_E",
+    "ee_position",
+    "inertia_decomposed",
+]
 
 Arr = NDArray[np.float64]
 

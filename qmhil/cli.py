@@ -1,0 +1,118 @@
+"""The ``qmhil`` command line. Argument parsing lives here; every subcommand calls a typed ``main``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from qmhil import __version__
+from qmhil.config import ConfigError, load_scenario, scenario_to_dict
+
+__all__ = ["main", "run_main"]
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item}: expected KEY=VALUE (VALUE in TOML/JSON syntax)")
+        key, raw = item.split("=", 1)
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
+def _git_revision() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False,
+                              cwd=Path(__file__).parent, timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run_main(scenario: str, out: str | None = None, duration_s: float | None = None, seed: int | None = None,
+             overrides: dict[str, Any] | None = None, quiet: bool = False) -> int:
+    """``qmhil run``: the whole team in one process on a simulated clock."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from qmhil.recording import McapRecorder
+    from qmhil.runner.inprocess import run_scenario
+
+    ov = dict(overrides or {})
+    if seed is not None:
+        ov["random_seed"] = seed
+    sc = load_scenario(scenario, ov)
+    out_dir = Path(out or f"runs/{sc.name}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    err = Console(stderr=True)
+    total = sc.duration_s if duration_s is None else duration_s
+    meta = {
+        "scenario": {"toml_as_loaded": json.dumps(scenario_to_dict(sc))},
+        "qmhil": {"version": __version__, "git_revision": _git_revision(), "runner": "inprocess"},
+        "host": {"hostname": platform.node(), "python": platform.python_version(), "clock": "simulated, ns from 0"},
+    }
+    with McapRecorder(out_dir / "run.mcap", meta) as rec, Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"),
+        TimeElapsedColumn(), console=err, disable=quiet or not err.is_terminal,
+    ) as prog:
+        task = prog.add_task(sc.name, total=total)
+        result = run_scenario(sc, duration_s=duration_s, progress=lambda t: prog.update(task, completed=t),
+                              sink=rec.write)
+        prog.update(task, completed=total)
+    summary = {"scenario": sc.name, "seed": sc.random_seed, **result.summary}
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if not quiet:
+        print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="qmhil", description="Cooperative quadrotor-manipulator HIL bridge")
+    p.add_argument("--version", action="version", version=f"qmhil {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scenario in one process on a simulated clock")
+    r.add_argument("scenario", help="scenario TOML file (configs/*.toml)")
+    r.add_argument("--out", help="output directory (default runs/<scenario name>)")
+    r.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    r.add_argument("--seed", type=int, help="override the scenario's random_seed")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario field, e.g. --set behavior.adapt=false")
+    r.add_argument("--quiet", action="store_true", help="no progress display, no summary print")
+    b = sub.add_parser("bench", help="benchmarks (medians and p99s against their references)")
+    b.add_argument("what", choices=["allocation", "run"])
+    b.add_argument("rest", nargs=argparse.REMAINDER)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _build_parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return run_main(args.scenario, args.out, args.duration, args.seed, _parse_set(args.set), args.quiet)
+        if args.command == "bench":
+            if args.what == "allocation":
+                from qmhil.bench import allocation
+
+                return int(allocation.main(args.rest) or 0)
+            from qmhil.bench import run as bench_run
+
+            return int(bench_run.main(args.rest) or 0)
+    except ConfigError as e:
+        print(f"qmhil: config error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("qmhil: interrupted", file=sys.stderr)
+        return 130
+    return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

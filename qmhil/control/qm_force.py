@@ -1,0 +1,242 @@
+"""Per-vehicle force control: admittance (12) and QM force control (13), (20)-(21) (CONTROL.md).
+
+The agent cannot command base torques on a real autopilot: τ_L^d becomes an attitude setpoint (its
+direction, with the desired yaw) plus a normalised collective thrust (its magnitude through the
+thrust curve), and the arm's joint torques realise the rest of (21) given the measured base motion.
+
+Pure: :class:`QMForceController` holds parameters (the agent's own model of its vehicle, with its
+inertia error, and the gains); :meth:`QMForceController.step` maps (state, inputs) → (state, outputs).
+
+Sign note (ours): the cross term enters the end-effector acceleration as ``+γ(e_f + ε∫e_f)``, the sign
+that makes V̇2 of Theorem 1 cancel the ė_pᵀK_o(e_f + εe_fI) term (paper eq. (18)); the text of (13) as
+extracted shows a minus.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qmhil.config import AgentGains, VehicleConfig
+from qmhil.model.qm import Decomposition, QMModel, build_qm_model, decompose
+from qmhil.model.rotors import RotorLayout, rotor_layout, thrust_to_command
+from qmhil.rotations import cross3, quat_to_rot, rot_to_quat, rot_to_rpy
+
+__all__ = [
+    "Telemetry",
+    "ForceSetpoint",
+    "ControllerState",
+    "ControllerOutput",
+    "QMForceController",
+    "zyx_rates_from_body_rates",
+]
+
+Arr = NDArray[np.float64]
+_E3 = np.array([0.0, 0.0, 1.0])
+_G_W = np.array([0.0, 0.0, 9.81])
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What the agent knows of its vehicle: autopilot telemetry plus the arm's encoders."""
+
+    t_ns: int
+    q_WB: Arr  # attitude (w, x, y, z), body FRD → world NED
+    omega_B: Arr  # body rates, rad/s
+    p_WB: Arr  # base position NED, m
+    v_WB: Arr  # base velocity NED, m/s
+    theta: Arr  # arm joint angles, rad
+    theta_dot: Arr  # arm joint rates, rad/s
+
+
+@dataclass(frozen=True)
+class ForceSetpoint:
+    """From the supervisor: the desired contact force and where the contact point is."""
+
+    f_e_d_W: Arr  # desired force of the object on the end-effector, N (= −f_o,i)
+    p_o_W: Arr  # undeformed contact point on the object, m
+    v_o_W: Arr  # its velocity, m/s
+    a_o_W: Arr  # its acceleration, m/s²
+    yaw_d_rad: float
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    p_e_d_W: Arr  # admittance target for the end-effector
+    int_e_f: Arr  # ∫ e_f dt
+    lpf_acc: Arr  # LPF_ωc(σ) of p̈̂_e^d
+    f_d_prev: Arr  # previous desired force (for ḟ_e^d)
+    fdot_d: Arr  # filtered ḟ_e^d
+    phi_dot_prev: Arr  # previous base ZYX-rate vector (roll, pitch, yaw order) for φ̈
+    phi_ddot: Arr  # filtered φ̈
+    thrust_N: float  # last commanded collective thrust
+    d_nom_W: Arr  # nominal centroid → end-effector vector the sub-task ζ(r) holds
+
+
+@dataclass(frozen=True)
+class ControllerOutput:
+    q_d_WB: Arr  # attitude setpoint (w, x, y, z)
+    thrust_norm: float  # collective thrust, 0..1
+    thrust_N: float
+    joint_torque_Nm: Arr
+    e_f_W: Arr
+    p_e_W: Arr
+    p_e_d_W: Arr
+    sigma: float
+    omega_c: float
+    tau_L_d_W: Arr
+    acc_lpf_W: Arr  # LPF_ωc(σ)(p̈̂_e^d)
+    feedback_W: Arr  # −β ė_p − k_p e_p
+    zeta_W: Arr  # posture sub-task ζ(r)
+
+
+def zyx_rates_from_body_rates(rpy: Arr, omega_B: Arr) -> Arr:
+    """[roll_dot, pitch_dot, yaw_dot] from body rates (ZYX Euler kinematics)."""
+    roll, pitch = float(rpy[0]), float(rpy[1])
+    p, q, r = float(omega_B[0]), float(omega_B[1]), float(omega_B[2])
+    sr, cr = math.sin(roll), math.cos(roll)
+    cp = math.cos(pitch)
+    cp = cp if abs(cp) > 1e-6 else math.copysign(1e-6, cp)
+    tp = math.sin(pitch) / cp
+    return np.array([p + (q * sr + r * cr) * tp, q * cr - r * sr, (q * sr + r * cr) / cp])
+
+
+class QMForceController:
+    """Layer 3 for one vehicle. ``dt_s`` is the agent period."""
+
+    def __init__(self, vehicle: VehicleConfig, gains: AgentGains, dt_s: float) -> None:
+        self.vehicle = vehicle
+        self.gains = gains
+        self.dt_s = dt_s
+        self.qm: QMModel = build_qm_model(vehicle, inertia_scale=vehicle.controller_inertia_scale)
+        self.rotors: RotorLayout = rotor_layout(vehicle.rotors)
+        self.thrust_max_N = 4.0 * self.rotors.max_thrust_N
+        self.n_arm = self.qm.n_arm
+        # σ_max: the best manipulability over a grid of arm postures (level base)
+        self.sigma_max = self._sigma_max()
+
+    # --------------------------------------------------------------------------------------------
+    def generalized_state(self, tm: Telemetry) -> tuple[Arr, Arr]:
+        R = quat_to_rot(tm.q_WB)
+        rpy = rot_to_rpy(R)
+        rates = zyx_rates_from_body_rates(rpy, tm.omega_B)
+        q = np.concatenate([tm.p_WB, [rpy[2], rpy[1], rpy[0]], tm.theta])
+        v = np.concatenate([tm.v_WB, [rates[2], rates[1], rates[0]], tm.theta_dot])
+        return q, v
+
+    def ee_rotation(self) -> Arr:
+        """World rotation of the end-effector frame at the last :func:`decompose` call."""
+        return np.array(self.qm.data.oMf[self.qm.ee_frame].rotation)
+
+    def init_state(self, tm: Telemetry, f_e_d_W: Arr | None = None) -> ControllerState:
+        q, v = self.generalized_state(tm)
+        d = decompose(self.qm, q, v)
+        f0 = np.zeros(3) if f_e_d_W is None else np.asarray(f_e_d_W, dtype=float)
+        return ControllerState(
+            p_e_d_W=d.p_e_W.copy(),
+            int_e_f=np.zeros(3),
+            lpf_acc=np.zeros(3),
+            f_d_prev=f0,
+            fdot_d=np.zeros(3),
+            phi_dot_prev=d.rdot[:3].copy(),
+            phi_ddot=np.zeros(3),
+            thrust_N=d.m_L * 9.81,
+            d_nom_W=d.p_e_W - d.p_L_W,
+        )
+
+    def decompose(self, tm: Telemetry) -> Decomposition:
+        q, v = self.generalized_state(tm)
+        return decompose(self.qm, q, v)
+
+    def step(self, st: ControllerState, tm: Telemetry, sp: ForceSetpoint, f_hat_W: Arr, fdot_hat_W: Arr,
+             d: Decomposition | None = None) -> tuple[ControllerState, ControllerOutput]:
+        """One agent tick. ``f_hat_W`` / ``fdot_hat_W``: the force estimator's output (world frame)."""
+        g = self.gains
+        dt = self.dt_s
+        if d is None:
+            d = self.decompose(tm)
+        m_L = d.m_L
+        # desired-force rate, filtered finite difference of the received setpoints
+        a_f = 1.0 - math.exp(-2.0 * math.pi * g.fdot_filter_hz * dt)
+        fdot_d = st.fdot_d + a_f * ((sp.f_e_d_W - st.f_d_prev) / dt - st.fdot_d)
+        # admittance (12)
+        e_f = f_hat_W - sp.f_e_d_W
+        int_e_f = np.clip(st.int_e_f + e_f * dt, -20.0, 20.0)
+        v_e_d = g.k1_m_per_Ns * e_f + g.k2_m_per_Ns2 * int_e_f + sp.v_o_W
+        p_e_d = st.p_e_d_W + v_e_d * dt
+        acc_hat = g.k1_m_per_Ns * (fdot_hat_W - fdot_d) + g.k2_m_per_Ns2 * e_f + sp.a_o_W
+        e_p = d.p_e_W - p_e_d
+        e_p_dot = d.v_e_W - v_e_d
+        # manipulability-adaptive split (20)
+        sigma = min(max(d.sigma, 0.0), self.sigma_max)
+        omega_c = g.omega_c_min_rad_s + (g.omega_c_max_rad_s - g.omega_c_min_rad_s) * (1.0 - sigma / self.sigma_max)
+        lpf = st.lpf_acc + (1.0 - math.exp(-omega_c * dt)) * (acc_hat - st.lpf_acc)
+        B = d.B
+        B_th = B[:, 3:]
+        # ζ(r) (ours): hold the internal displacement p_e − p_L (a function of r only) at its nominal
+        # value in the world: keeps the arm's posture, away from singularity, and the base at its
+        # standoff from the object, whichever way the attitude loop has tilted the base.
+        d_int = d.p_e_W - d.p_L_W
+        zeta = g.posture_stiffness * (st.d_nom_W - d_int) - g.posture_damping * (B @ d.rdot)
+        fb = -g.beta_per_s * e_p_dot - g.position_gain_per_s2 * e_p
+        tau_L_d = d.g_L + m_L * (lpf + fb - zeta) - f_hat_W
+        # attitude + thrust from τ_L^d
+        R = d.R_WB
+        R_d = self._attitude_from_thrust(tau_L_d, sp.yaw_d_rad)
+        thrust = float(max(-tau_L_d @ (R @ _E3), 0.0))
+        thrust = min(thrust, self.thrust_max_N)
+        thrust_norm = float(thrust_to_command(thrust / 4.0, self.rotors))
+        # arm (21): B r̈ = a_E given the thrust actually applied and the measured base motion
+        a_e = acc_hat + fb + g.gamma_m_per_Ns2 * (e_f + g.epsilon_per_s * int_e_f)
+        tau_L = -st.thrust_N * (R @ _E3)
+        a_E = a_e - (tau_L + f_hat_W - d.g_L) / m_L - d.Bdot_rdot
+        phi_dot = d.rdot[:3]
+        a_phi = 1.0 - math.exp(-2.0 * math.pi * 15.0 * dt)
+        phi_ddot = st.phi_ddot + a_phi * ((phi_dot - st.phi_dot_prev) / dt - st.phi_ddot)
+        rhs = a_E - B[:, :3] @ phi_ddot
+        lam2 = 1e-4
+        theta_ddot = np.linalg.solve(B_th.T @ B_th + lam2 * np.eye(self.n_arm), B_th.T @ rhs)
+        r_ddot = np.concatenate([phi_ddot, theta_ddot])
+        f_E = B.T @ f_hat_W
+        tau_E = d.M_E @ r_ddot + d.C_E_rdot - f_E
+        tau_joint = tau_E[3:] + d.J_com_r[:, 3:].T @ tau_L
+        lims = np.array([lk.torque_limit_Nm for lk in self.vehicle.links])
+        tau_joint = np.clip(tau_joint, -lims, lims)
+        new = ControllerState(p_e_d, int_e_f, lpf, np.asarray(sp.f_e_d_W, dtype=float), fdot_d,
+                              phi_dot.copy(), phi_ddot, thrust, st.d_nom_W)
+        out = ControllerOutput(rot_to_quat(R_d), thrust_norm, thrust, tau_joint, e_f, d.p_e_W, p_e_d, sigma,
+                               omega_c, tau_L_d, lpf, fb, zeta)
+        return new, out
+
+    # --------------------------------------------------------------------------------------------
+    def _attitude_from_thrust(self, tau_L_d: Arr, yaw_d: float) -> Arr:
+        n = float(np.linalg.norm(tau_L_d))
+        b3 = -tau_L_d / n if n > 1e-6 else _E3.copy()
+        if b3[2] < 1e-3:  # never point the thrust downward
+            b3 = _E3.copy()
+        tilt = math.acos(min(1.0, float(b3[2])))
+        if tilt > self.gains.max_tilt_rad:
+            h = np.array([b3[0], b3[1], 0.0])
+            h /= np.linalg.norm(h)
+            b3 = math.sin(self.gains.max_tilt_rad) * h + math.cos(self.gains.max_tilt_rad) * _E3
+        b1c = np.array([math.cos(yaw_d), math.sin(yaw_d), 0.0])
+        b2 = cross3(b3, b1c)
+        b2 /= np.linalg.norm(b2)
+        b1 = cross3(b2, b3)
+        return np.column_stack([b1, b2, b3])
+
+    def _sigma_max(self) -> float:
+        best = 0.0
+        grid = np.linspace(-2.5, 2.5, 21)
+        q = np.zeros(self.qm.nq)
+        v = np.zeros(self.qm.nv)
+        for t1 in grid:
+            for t2 in grid if self.n_arm > 1 else [0.0]:
+                q[6] = t1
+                if self.n_arm > 1:
+                    q[7] = t2
+                best = max(best, decompose(self.qm, q, v).sigma)
+        return max(best, 1e-6)

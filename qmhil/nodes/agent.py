@@ -1,0 +1,97 @@
+"""The agent's logic (layer 3 of one vehicle): force estimate, admittance and QM force control.
+
+Transport-free: inputs are the vehicle's telemetry, its F/T reading and the latest supervisor command;
+outputs are the attitude + thrust setpoint for the autopilot and the arm's joint torques. A missing,
+stale or non-finite input never reaches an actuator: the agent then holds its last safe output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qmhil.config import Scenario
+from qmhil.control.qm_force import (
+    ControllerOutput,
+    ControllerState,
+    ForceSetpoint,
+    QMForceController,
+    Telemetry,
+)
+from qmhil.estimation import KalmanForceEstimator, KalmanForceParams, LowPassForceEstimator
+from qmhil.nodes.supervisor import VehicleCommand
+
+__all__ = ["AgentLogic", "AgentState", "AgentOutput"]
+
+Arr = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class AgentState:
+    ctrl: ControllerState
+    est: Any
+    baseline: Any  # the paper's LPF on the same measurements (a shadow, for comparison only)
+    last: ControllerOutput | None
+    rejected_inputs: int = 0
+
+
+@dataclass(frozen=True)
+class AgentOutput:
+    q_d_WB: Arr
+    thrust_norm: float
+    joint_torque_Nm: Arr
+    f_hat_W: Arr
+    f_lpf_W: Arr
+    ctrl: ControllerOutput
+
+
+class AgentLogic:
+    def __init__(self, sc: Scenario, index: int) -> None:
+        self.index = index
+        self.vehicle = sc.vehicles[index]
+        self.dt_s = 1.0 / sc.rates.agent_hz
+        self.controller = QMForceController(self.vehicle, sc.agent, self.dt_s)
+        e = sc.estimator
+        self.kf = KalmanForceEstimator(KalmanForceParams(q_N2_s3=e.kf_process_noise, r_ft_N2=e.kf_ft_variance_N2,
+                                                         dt_nominal_s=self.dt_s))
+        self.lpf = LowPassForceEstimator(e.lpf_T_s)
+        self.primary = self.kf if e.kind == "kf" else self.lpf
+
+    def init_state(self, tm: Telemetry, cmd: VehicleCommand) -> AgentState:
+        ctrl = self.controller.init_state(tm, cmd.f_e_d_W)
+        f0 = np.asarray(cmd.f_e_d_W, dtype=float)
+        kf = dataclasses.replace(self.kf.init_state(), f_W=f0.copy())
+        lpf = dataclasses.replace(self.lpf.init_state(), y_W=f0.copy(), u_W=f0.copy())
+        est, base = (kf, lpf) if self.primary is self.kf else (lpf, lpf)
+        return AgentState(ctrl, est, base, None)
+
+    def step(self, st: AgentState, tm: Telemetry, ft_S: Arr, cmd: VehicleCommand) -> tuple[AgentState, AgentOutput]:
+        if not _finite(tm, cmd):
+            return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
+        d = self.controller.decompose(tm)
+        ft_W = self.controller.ee_rotation() @ ft_S
+        est, fe = self.primary.step(st.est, ft_W, self.dt_s)
+        base, fb = self.lpf.step(st.baseline, ft_W, self.dt_s) if self.primary is self.kf else (est, fe)
+        sp = ForceSetpoint(cmd.f_e_d_W, cmd.p_o_W, cmd.v_o_W, cmd.a_o_W, cmd.yaw_d_rad)
+        ctrl, out = self.controller.step(st.ctrl, tm, sp, fe.f_W, fe.fdot_W, d)
+        if not (np.all(np.isfinite(out.q_d_WB)) and np.isfinite(out.thrust_norm)
+                and np.all(np.isfinite(out.joint_torque_Nm))):
+            return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
+        new = AgentState(ctrl, est, base, out, st.rejected_inputs)
+        return new, AgentOutput(out.q_d_WB, out.thrust_norm, out.joint_torque_Nm, fe.f_W, fb.f_W, out)
+
+    def _hold(self, st: AgentState) -> AgentOutput:
+        last = st.last
+        if last is None:
+            raise RuntimeError("agent has no safe output yet")  # only before the first valid tick
+        return AgentOutput(last.q_d_WB, last.thrust_norm, last.joint_torque_Nm, np.zeros(3), np.zeros(3), last)
+
+
+def _finite(tm: Telemetry, cmd: VehicleCommand) -> bool:
+    arrays = (tm.q_WB, tm.omega_B, tm.p_WB, tm.v_WB, tm.theta, tm.theta_dot, cmd.f_e_d_W, cmd.p_o_W, cmd.v_o_W,
+              cmd.a_o_W)
+    return all(bool(np.all(np.isfinite(a))) for a in arrays) and bool(np.isfinite(cmd.yaw_d_rad))

@@ -1,0 +1,137 @@
+"""The supervisor's logic (layers 1-2): object behaviour design and optimal force distribution.
+
+Transport-free: :class:`SupervisorLogic` holds parameters, :meth:`SupervisorLogic.step` maps the object's
+measured state (mocap) and the time to one :class:`VehicleCommand` per vehicle plus an allocation report.
+The same object runs in ``qmhil run`` (simulated clock) and in the ``qmhil supervisor`` process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qmhil.allocation.pyramid import PyramidAllocator
+from qmhil.allocation.result import AllocationResult
+from qmhil.allocation.socp import SocpAllocator
+from qmhil.behavior import (
+    AdaptiveParams,
+    AdaptiveState,
+    BehaviorParams,
+    ImpedanceParams,
+    ObjectBehavior,
+    ObjectReference,
+    make_trajectory,
+)
+from qmhil.config import Scenario, TrajectoryConfig
+from qmhil.rotations import cross3, quat_to_rot
+
+__all__ = ["SupervisorLogic", "SupervisorState", "VehicleCommand", "ObjectEstimate", "build_trajectory"]
+
+Arr = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ObjectEstimate:
+    t_ns: int
+    p_W: Arr
+    v_W: Arr
+    q_W_O: Arr
+    omega_W: Arr
+
+
+@dataclass(frozen=True)
+class VehicleCommand:
+    """Supervisor → agent i: desired contact force and the contact point's motion."""
+
+    f_e_d_W: Arr
+    p_o_W: Arr
+    v_o_W: Arr
+    a_o_W: Arr
+    yaw_d_rad: float
+
+
+@dataclass(frozen=True)
+class SupervisorState:
+    behavior: AdaptiveState
+    last_forces_O_W: Arr  # last feasible allocation (N×3), reused when a solve fails
+
+
+def build_trajectory(tc: TrajectoryConfig, p0: Arr):  # -> Trajectory
+    if tc.kind == "hold":
+        return make_trajectory("hold", p0=p0 if tc.target_W_m is None else np.asarray(tc.target_W_m))
+    if tc.kind == "line":
+        target = p0 if tc.target_W_m is None else np.asarray(tc.target_W_m, dtype=float)
+        return make_trajectory("line", p0=p0, p1=target, t0=tc.start_s, duration=tc.duration_s)
+    if tc.kind == "circle":
+        centre = p0 - np.array(_plane_axis(tc.plane)) * tc.radius_m
+        return make_trajectory("circle", center=centre, radius=tc.radius_m, period=tc.period_s, t0=tc.start_s,
+                               plane=tc.plane, ramp_s=tc.ramp_s)
+    pts = [(0.0, p0)] + [(w[0], p0 + np.asarray(w[1:], dtype=float)) for w in tc.waypoints]
+    return make_trajectory("waypoints", points=pts)
+
+
+def _plane_axis(plane: str) -> tuple[float, float, float]:
+    return {"xy": (1.0, 0.0, 0.0), "xz": (1.0, 0.0, 0.0), "yz": (0.0, 1.0, 0.0)}[plane]
+
+
+class SupervisorLogic:
+    def __init__(self, sc: Scenario) -> None:
+        self.sc = sc
+        o = sc.object
+        b = sc.behavior
+        m_nom = o.mass_kg if b.nominal_object_mass_kg is None else b.nominal_object_mass_kg
+        inertia = np.eye(3) * 0.4 * m_nom * o.size_m[0] ** 2
+        imp = ImpedanceParams(
+            mass_kg=m_nom, inertia=inertia, K=np.diag(b.stiffness_N_per_m), D=np.diag(b.damping_Ns_per_m),
+            alpha=b.alpha, gamma_rot=b.rot_damping_Nms, sigma_rot=b.rot_stiffness_Nm,
+        )  # fmt: skip
+        adaptive = None
+        if b.mode == "adaptive":
+            lam = b.adapt_lambda
+            adaptive = AdaptiveParams(
+                m_hat0=m_nom, m_min=b.adapt_mass_min_kg, m_max=b.adapt_mass_max_kg, Lambda=np.eye(3) * lam,
+                K_s=np.diag(b.damping_Ns_per_m), Gamma=b.adapt_gain if b.adapt else 0.0, alpha=b.alpha,
+            )  # fmt: skip
+        self.behavior = ObjectBehavior(BehaviorParams(mode=b.mode, impedance=imp, adaptive=adaptive))
+        self.trajectory = build_trajectory(b.trajectory, np.asarray(o.initial_position_W_m, dtype=float))
+        a = sc.allocation
+        self.n = len(sc.vehicles)
+        self.allocator: PyramidAllocator | SocpAllocator
+        if a.method == "osqp":
+            self.allocator = PyramidAllocator(self.n, o.mu, a.alpha_s, a.alpha_n, slip_margin=a.slip_margin,
+                                              fn_min=a.fn_min_N, pyramid_facets=a.pyramid_facets)
+        else:
+            self.allocator = SocpAllocator(self.n, o.mu, a.alpha_s, a.alpha_n, slip_margin=a.slip_margin,
+                                           fn_min=a.fn_min_N)
+        self.grasp_O = np.array([v.grasp_point_O_m for v in sc.vehicles], dtype=float)
+        nrm = np.array([v.grasp_normal_O for v in sc.vehicles], dtype=float)
+        self.normal_O = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+        self.fn_max = np.full(self.n, a.fn_max_N)
+        self.dt_s = 1.0 / sc.rates.supervisor_hz
+        # yaw of each vehicle: facing the object along the horizontal inward normal
+        self.yaw_d = np.array([np.arctan2(n[1], n[0]) for n in self.normal_O])
+
+    def init_state(self) -> SupervisorState:
+        return SupervisorState(self.behavior.init_state(), np.zeros((self.n, 3)))
+
+    def reference(self, t_s: float) -> ObjectReference:
+        return self.trajectory(t_s)
+
+    def step(self, st: SupervisorState, t_s: float, obj: ObjectEstimate, f_ext_W: Arr | None = None
+             ) -> tuple[SupervisorState, list[VehicleCommand], AllocationResult, ObjectReference, Arr]:
+        ref = self.trajectory(t_s)
+        bstate, wrench = self.behavior.step(st.behavior, ref, obj, f_ext_W, self.dt_s)
+        R_o = quat_to_rot(obj.q_W_O)
+        r = self.grasp_O @ R_o.T  # contact offsets in the world
+        pts = obj.p_W + r
+        normals = self.normal_O @ R_o.T
+        res = self.allocator.solve(wrench, pts, normals, obj.p_W, self.fn_max)
+        forces = res.forces_W if res.feasible else st.last_forces_O_W
+        cmds = []
+        for i in range(self.n):
+            v_c = obj.v_W + cross3(obj.omega_W, r[i])
+            a_c = ref.a_W
+            cmds.append(VehicleCommand(-forces[i], pts[i], v_c, a_c, float(self.yaw_d[i])))
+        return SupervisorState(bstate, forces), cmds, res, ref, wrench
