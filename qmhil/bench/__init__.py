@@ -1,0 +1,1 @@
+"""Benchmarks: `qmhil bench allocation|run`."""
