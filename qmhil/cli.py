@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import platform
 import subprocess
@@ -98,13 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             return run_main(args.scenario, args.out, args.duration, args.seed, _parse_set(args.set), args.quiet)
         if args.command == "bench":
-            if args.what == "allocation":
-                from qmhil.bench import allocation
-
-                return int(allocation.main(args.rest) or 0)
-            from qmhil.bench import run as bench_run
-
-            return int(bench_run.main(args.rest) or 0)
+            bench = importlib.import_module(f"qmhil.bench.{args.what}")
+            return int(bench.main(args.rest) or 0)
     except ConfigError as e:
         print(f"qmhil: config error: {e}", file=sys.stderr)
         return 2
