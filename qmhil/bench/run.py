@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args(argv)
     rows = run(a.sim_s, a.repeats)
-    t = Table(title=f"in-process real-time factor ({a.sim_s} s simulated, {a.repeats} runs; reference: 1.0 = real time)")
+    t = Table(title=f"in-process real-time factor ({a.sim_s} s simulated, {a.repeats} runs; 1.0 = real time)")
     for col in ("N", "RTF median", "RTF worst"):
         t.add_column(col, justify="right")
     for r in rows:
