@@ -64,9 +64,7 @@ class Rotor:
         if not (self.max_thrust_N > 0.0 and np.isfinite(self.max_thrust_N)):
             raise ValueError(f"max_thrust_N must be positive and finite, got {self.max_thrust_N}")
         if not 0.0 <= self.thrust_curve_quadratic_frac <= 1.0:
-            raise ValueError(
-                f"thrust_curve_quadratic_frac must be in [0, 1], got {self.thrust_curve_quadratic_frac}"
-            )
+            raise ValueError(f"thrust_curve_quadratic_frac must be in [0, 1], got {self.thrust_curve_quadratic_frac}")
         if not (self.k_m >= 0.0 and np.isfinite(self.k_m)):
             raise ValueError(f"k_m must be non-negative and finite, got {self.k_m}")
         if not (np.isfinite(self.x_m) and np.isfinite(self.y_m)):
@@ -163,9 +161,7 @@ def command_to_thrust(u, max_thrust_N, curve_frac):  # type: ignore[no-untyped-d
 @overload
 def thrust_to_command(thrust_N: float, max_thrust_N: float, curve_frac: float) -> float: ...
 @overload
-def thrust_to_command(
-    thrust_N: NDArray[np.float64], max_thrust_N: ArrayLike, curve_frac: ArrayLike
-) -> Vec: ...
+def thrust_to_command(thrust_N: NDArray[np.float64], max_thrust_N: ArrayLike, curve_frac: ArrayLike) -> Vec: ...
 def thrust_to_command(thrust_N, max_thrust_N, curve_frac):  # type: ignore[no-untyped-def]
     """Inverse thrust curve: command u ∈ [0, 1] giving ``thrust_N`` (clipped to [0, F_max])."""
     f = np.clip(np.asarray(thrust_N, dtype=float) / np.asarray(max_thrust_N, dtype=float), 0.0, 1.0)
@@ -181,9 +177,7 @@ def thrust_to_command(thrust_N, max_thrust_N, curve_frac):  # type: ignore[no-un
 def thrust_norm_to_newtons(thrust_norm: float, geometry: RotorGeometry) -> float:
     """Total thrust (N) for the collective normalised thrust ``thrust_norm`` ∈ [0, 1] (clipped)."""
     rotors = geometry.rotors
-    return float(
-        sum(command_to_thrust(thrust_norm, r.max_thrust_N, r.thrust_curve_quadratic_frac) for r in rotors)
-    )
+    return float(sum(command_to_thrust(thrust_norm, r.max_thrust_N, r.thrust_curve_quadratic_frac) for r in rotors))
 
 
 def thrust_newtons_to_norm(thrust_N: float, geometry: RotorGeometry) -> float:
@@ -245,12 +239,8 @@ def mix(
     base = base + c * b_t
 
     thrusts = np.clip(base + k * f_yaw, 0.0, f_max)
-    saturated = bool(
-        s < 1.0 - 1e-9 or abs(c - thrust_total_N) > 1e-9 * max(1.0, abs(thrust_total_N)) or k < 1.0 - 1e-9
-    )
-    commands = thrust_to_command(
-        thrusts, f_max, np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors])
-    )
+    saturated = bool(s < 1.0 - 1e-9 or abs(c - thrust_total_N) > 1e-9 * max(1.0, abs(thrust_total_N)) or k < 1.0 - 1e-9)
+    commands = thrust_to_command(thrusts, f_max, np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors]))
     return thrusts, commands, saturated
 
 

@@ -27,9 +27,7 @@ def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
     return 2.0 * float(np.arctan2(np.linalg.norm(qe[1:]), qe[0]))
 
 
-def _integrate(
-    q: np.ndarray, omega: np.ndarray, torque: np.ndarray, dt: float
-) -> tuple[np.ndarray, np.ndarray]:
+def _integrate(q: np.ndarray, omega: np.ndarray, torque: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Semi-implicit Euler of J ω̇ = τ − ω × Jω, q̇ = ½ q ⊗ (0, ω)."""
     omega = omega + dt * np.linalg.solve(J, torque - np.cross(omega, J @ omega))
     angle = float(np.linalg.norm(omega)) * dt

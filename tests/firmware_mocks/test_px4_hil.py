@@ -1,0 +1,96 @@
+"""PX4 mock's simulator link: lockstep HIL_SENSOR → HIL_ACTUATOR_CONTROLS, TCP stream framing, closed loop."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+
+from firmware_mocks.core import quat
+from firmware_mocks.core.controller import ControllerParams
+from firmware_mocks.px4 import NavState, Px4Mock, Px4MockConfig
+from firmware_mocks.testing import MavPeer, RigidBodyQuad
+from qmhil.link.codec import MavCodec
+from qmhil.link.codec import mavlink as M
+from qmhil.link.px4_modes import Px4MainMode
+
+DT_NS = 4_000_000
+
+
+def _actuator_msgs(mock: Px4Mock, sim: MavCodec) -> list[object]:
+    out: list[object] = []
+    for ep, d in mock.outbox():
+        if ep == "sim":
+            out.extend(sim.decode_datagram(d))
+    return out
+
+
+def test_lockstep_one_actuator_message_per_sensor_message() -> None:
+    body = RigidBodyQuad()
+    mock = Px4Mock(Px4MockConfig(controller=ControllerParams(geometry=body.geometry)))
+    sim = MavCodec(1, 51)
+    times = []
+    for k in range(1, 201):
+        t = k * DT_NS
+        times.append(t // 1000)
+        for msg in body.hil_messages(sim.mav, t):
+            mock.receive_sim(sim.encode(msg, t))
+    acts = _actuator_msgs(mock, sim)
+    assert [a.time_usec for a in acts] == times  # type: ignore[attr-defined]
+    assert all(a.flags & M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP for a in acts)  # type: ignore[attr-defined]
+    assert all(len(a.controls) == 16 and max(a.controls) == 0.0 for a in acts)  # type: ignore[attr-defined]
+    assert not acts[-1].mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # type: ignore[attr-defined]
+    est = mock.estimate
+    assert est is not None and est.t_ns == 200 * DT_NS
+    np.testing.assert_allclose(est.p_WB, 0.0, atol=0.02)
+
+
+def test_tcp_stream_split_anywhere() -> None:
+    body = RigidBodyQuad()
+    mock = Px4Mock(Px4MockConfig(controller=ControllerParams(geometry=body.geometry)))
+    sim = MavCodec(1, 51)
+    stream = b"".join(sim.encode(m, k * DT_NS) for k in range(1, 51) for m in body.hil_messages(sim.mav, k * DT_NS))
+    rng = random.Random(2)
+    i = 0
+    while i < len(stream):
+        n = rng.randint(1, 90)
+        mock.receive_sim(stream[i : i + n])
+        i += n
+    assert len(_actuator_msgs(mock, sim)) == 50
+    assert mock.counters.sim_messages == 100
+
+
+def test_closed_loop_over_hil_bytes_tracks_attitude_setpoint() -> None:
+    body = RigidBodyQuad(mass_kg=2.0)
+    mock = Px4Mock(Px4MockConfig(mass_kg=2.0, controller=ControllerParams(geometry=body.geometry)))
+    sim = MavCodec(1, 51)
+    agent = MavPeer(1, 191)
+    hover = mock.params.get_float("MPC_THR_HOVER")
+    q_sp = quat.from_euler_zyx(np.radians(10.0), 0.0, np.radians(30.0))
+    t = 0
+    controls = [0.0] * 4
+    rolls = []
+    for k in range(1, 1500):
+        t = k * DT_NS
+        body.step(controls, DT_NS / 1e9)
+        for msg in body.hil_messages(sim.mav, t):
+            mock.receive_sim(sim.encode(msg, t))
+        if k % 5 == 0:  # 50 Hz setpoints
+            thrust = hover * 1.05 if k * DT_NS < 2.5e9 else hover / np.cos(np.radians(10.0))
+            mock.receive(agent.attitude_target(q_sp if t > 2.5e9 else (1, 0, 0, 0), thrust, 7, now_ns=t), t)
+        if k == 300:
+            mock.receive(agent.command_long(1, 1, M.MAV_CMD_DO_SET_MODE, 1, Px4MainMode.OFFBOARD), t)
+            mock.receive(agent.command_long(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1), t)
+        for ep, d in mock.outbox():
+            if ep == "sim":
+                for a in sim.decode_datagram(d):
+                    controls = list(a.controls[:4])
+            else:
+                agent.feed([d])
+        rolls.append(quat.euler_zyx(body.q_WB))
+    assert [a.result for a in agent.acks()] == [M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_ACCEPTED]
+    assert mock.nav_state == NavState.OFFBOARD and mock.armed
+    roll, pitch, yaw = rolls[-1]
+    assert abs(np.degrees(roll) - 10.0) < 1.0 and abs(np.degrees(pitch)) < 1.0
+    assert abs(np.degrees(yaw) - 30.0) < 2.0
+    assert body.p_W[2] < -0.5  # flying
