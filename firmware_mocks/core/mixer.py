@@ -224,6 +224,11 @@ def mix(
     f_rp = b[:, 1:3] @ tau[:2]
     f_yaw = b[:, 3] * tau[2]
 
+    curve = np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors])
+    exact = f_rp + float(thrust_total_N) * b_t + f_yaw
+    if thrust_total_N >= 0.0 and np.all(exact >= 0.0) and np.all(exact <= f_max):  # feasible: no priorities needed
+        return exact, thrust_to_command(exact, f_max, curve), False
+
     # 1. roll/pitch: largest s ∈ [0, 1] for which some collective c keeps s·f_rp + c·b_t in the box.
     s = _max_rp_scale(f_rp, b_t, f_max)
     if not allow_thrust_increase:
