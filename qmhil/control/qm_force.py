@@ -61,6 +61,9 @@ class ForceSetpoint:
     v_o_W: Arr  # its velocity, m/s
     a_o_W: Arr  # its acceleration, m/s²
     yaw_d_rad: float
+    n_W: Arr  # inward contact normal (unit, world)
+    p_ref_W: Arr  # where the contact point should be (object reference pose), m
+    v_ref_W: Arr  # its velocity, m/s
 
 
 @dataclass(frozen=True)
@@ -164,10 +167,26 @@ class QMForceController:
         fdot_d = st.fdot_d + a_f * ((sp.f_e_d_W - st.f_d_prev) / dt - st.fdot_d)
         # admittance (12)
         e_f = f_hat_W - sp.f_e_d_W
+        # Tangent hold (ours): along the horizontal tangent t_h of the contact the end-effector holds the
+        # contact point of the object's *reference* pose instead of regulating force. Force-controlled
+        # point contacts that squeeze an object give it a negative yaw stiffness (≈ Σ f_n r); holding
+        # t_h by position lets the contact stiffness hold the object's yaw. Zero gain = pure (12).
+        t_h = cross3(_E3, sp.n_W)
+        nt = float(np.linalg.norm(t_h))
+        hold = g.tangent_hold_per_s > 0.0 and nt > 1e-6
+        P_f = np.eye(3)
+        if hold:
+            t_h = t_h / nt
+            P_f = P_f - np.outer(t_h, t_h)  # force-controlled subspace
+            e_f = P_f @ e_f
         int_e_f = np.clip(st.int_e_f + e_f * dt, -20.0, 20.0)
-        v_e_d = g.k1_m_per_Ns * e_f + g.k2_m_per_Ns2 * int_e_f + sp.v_o_W
+        v_e_d = g.k1_m_per_Ns * e_f + g.k2_m_per_Ns2 * int_e_f + P_f @ sp.v_o_W
+        acc_hat = g.k1_m_per_Ns * (P_f @ (fdot_hat_W - fdot_d)) + g.k2_m_per_Ns2 * e_f + P_f @ sp.a_o_W
+        if hold:
+            err_t = float((sp.p_ref_W - st.p_e_d_W) @ t_h)
+            v_t = g.tangent_hold_per_s * err_t + float(sp.v_ref_W @ t_h)
+            v_e_d = v_e_d + v_t * t_h
         p_e_d = st.p_e_d_W + v_e_d * dt
-        acc_hat = g.k1_m_per_Ns * (fdot_hat_W - fdot_d) + g.k2_m_per_Ns2 * e_f + sp.a_o_W
         e_p = d.p_e_W - p_e_d
         e_p_dot = d.v_e_W - v_e_d
         # manipulability-adaptive split (20)

@@ -76,7 +76,8 @@ class AgentLogic:
         ft_W = self.controller.ee_rotation() @ ft_S
         est, fe = self.primary.step(st.est, ft_W, self.dt_s)
         base, fb = self.lpf.step(st.baseline, ft_W, self.dt_s) if self.primary is self.kf else (est, fe)
-        sp = ForceSetpoint(cmd.f_e_d_W, cmd.p_o_W, cmd.v_o_W, cmd.a_o_W, cmd.yaw_d_rad)
+        sp = ForceSetpoint(cmd.f_e_d_W, cmd.p_o_W, cmd.v_o_W, cmd.a_o_W, cmd.yaw_d_rad, cmd.n_W, cmd.p_ref_W,
+                           cmd.v_ref_W)
         ctrl, out = self.controller.step(st.ctrl, tm, sp, fe.f_W, fe.fdot_W, d)
         if not (np.all(np.isfinite(out.q_d_WB)) and np.isfinite(out.thrust_norm)
                 and np.all(np.isfinite(out.joint_torque_Nm))):
@@ -93,5 +94,5 @@ class AgentLogic:
 
 def _finite(tm: Telemetry, cmd: VehicleCommand) -> bool:
     arrays = (tm.q_WB, tm.omega_B, tm.p_WB, tm.v_WB, tm.theta, tm.theta_dot, cmd.f_e_d_W, cmd.p_o_W, cmd.v_o_W,
-              cmd.a_o_W)
+              cmd.a_o_W, cmd.n_W, cmd.p_ref_W, cmd.v_ref_W)
     return all(bool(np.all(np.isfinite(a))) for a in arrays) and bool(np.isfinite(cmd.yaw_d_rad))

@@ -50,6 +50,9 @@ class VehicleCommand:
     v_o_W: Arr
     a_o_W: Arr
     yaw_d_rad: float
+    n_W: Arr  # inward contact normal
+    p_ref_W: Arr  # contact point at the object's reference pose
+    v_ref_W: Arr
 
 
 @dataclass(frozen=True)
@@ -129,9 +132,12 @@ class SupervisorLogic:
         normals = self.normal_O @ R_o.T
         res = self.allocator.solve(wrench, pts, normals, obj.p_W, self.fn_max)
         forces = res.forces_W if res.feasible else st.last_forces_O_W
+        R_d = quat_to_rot(ref.q_W_O)
+        r_ref = self.grasp_O @ R_d.T
         cmds = []
         for i in range(self.n):
             v_c = obj.v_W + cross3(obj.omega_W, r[i])
-            a_c = ref.a_W
-            cmds.append(VehicleCommand(-forces[i], pts[i], v_c, a_c, float(self.yaw_d[i])))
+            v_ref = ref.v_W + cross3(ref.omega_W, r_ref[i])
+            cmds.append(VehicleCommand(-forces[i], pts[i], v_c, ref.a_W, float(self.yaw_d[i]), normals[i],
+                                       ref.p_W + r_ref[i], v_ref))
         return SupervisorState(bstate, forces), cmds, res, ref, wrench
