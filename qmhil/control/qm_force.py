@@ -167,25 +167,25 @@ class QMForceController:
         fdot_d = st.fdot_d + a_f * ((sp.f_e_d_W - st.f_d_prev) / dt - st.fdot_d)
         # admittance (12)
         e_f = f_hat_W - sp.f_e_d_W
-        # Tangent hold (ours): along the horizontal tangent t_h of the contact the end-effector holds the
-        # contact point of the object's *reference* pose instead of regulating force. Force-controlled
-        # point contacts that squeeze an object give it a negative yaw stiffness (≈ Σ f_n r); holding
-        # t_h by position lets the contact stiffness hold the object's yaw. Zero gain = pure (12).
-        t_h = cross3(_E3, sp.n_W)
-        nt = float(np.linalg.norm(t_h))
-        hold = g.tangent_hold_per_s > 0.0 and nt > 1e-6
-        P_f = np.eye(3)
-        if hold:
-            t_h = t_h / nt
-            P_f = P_f - np.outer(t_h, t_h)  # force-controlled subspace
-            e_f = P_f @ e_f
-        int_e_f = np.clip(st.int_e_f + e_f * dt, -20.0, 20.0)
-        v_e_d = g.k1_m_per_Ns * e_f + g.k2_m_per_Ns2 * int_e_f + P_f @ sp.v_o_W
-        acc_hat = g.k1_m_per_Ns * (P_f @ (fdot_hat_W - fdot_d)) + g.k2_m_per_Ns2 * e_f + P_f @ sp.a_o_W
-        if hold:
-            err_t = float((sp.p_ref_W - st.p_e_d_W) @ t_h)
-            v_t = g.tangent_hold_per_s * err_t + float(sp.v_ref_W @ t_h)
-            v_e_d = v_e_d + v_t * t_h
+        # Tangential impedance (ours): in the contact's tangent plane the admittance keeps its force
+        # feedback k1·e_f but drops the integral and adds a pull toward the contact point of the object's
+        # *reference* pose, i.e. a spring of stiffness k_h/k1 around it with the desired force as
+        # feed-forward. Force-controlled point contacts squeezing an object give it a negative rotational
+        # stiffness (≈ Σ f_n r); without a tangential spring the object's attitude is not held.
+        # Along the normal the law is the paper's PI admittance (12). Zero gain = (12) everywhere.
+        n = sp.n_W
+        if g.tangent_hold_per_s > 0.0:
+            P_n = np.outer(n, n)
+            P_t = np.eye(3) - P_n
+        else:
+            P_n, P_t = np.eye(3), np.zeros((3, 3))
+        e_f_n = P_n @ e_f
+        int_e_f = np.clip(st.int_e_f + e_f_n * dt, -20.0, 20.0)
+        v_e_d = g.k1_m_per_Ns * e_f + g.k2_m_per_Ns2 * int_e_f + P_n @ sp.v_o_W
+        acc_hat = g.k1_m_per_Ns * (fdot_hat_W - fdot_d) + g.k2_m_per_Ns2 * e_f_n + P_n @ sp.a_o_W
+        if g.tangent_hold_per_s > 0.0:
+            v_e_d = v_e_d + P_t @ (g.tangent_hold_per_s * (sp.p_ref_W - st.p_e_d_W) + sp.v_ref_W)
+            acc_hat = acc_hat + P_t @ sp.a_o_W
         p_e_d = st.p_e_d_W + v_e_d * dt
         e_p = d.p_e_W - p_e_d
         e_p_dot = d.v_e_W - v_e_d
