@@ -44,7 +44,7 @@ def run_main(scenario: str, out: str | None = None, duration_s: float | None = N
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from qmhil.recording import McapRecorder
+    from qmhil.recording import McapRecorder, recording_metadata
     from qmhil.runner.inprocess import run_scenario
 
     ov = dict(overrides or {})
@@ -59,6 +59,7 @@ def run_main(scenario: str, out: str | None = None, duration_s: float | None = N
         "scenario": {"toml_as_loaded": json.dumps(scenario_to_dict(sc))},
         "qmhil": {"version": __version__, "git_revision": _git_revision(), "runner": "inprocess"},
         "host": {"hostname": platform.node(), "python": platform.python_version(), "clock": "simulated, ns from 0"},
+        **recording_metadata(sc),
     }
     with McapRecorder(out_dir / "run.mcap", meta) as rec, Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.1f} s sim"),
@@ -88,9 +89,91 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="override a scenario field, e.g. --set behavior.adapt=false")
     r.add_argument("--quiet", action="store_true", help="no progress display, no summary print")
     b = sub.add_parser("bench", help="benchmarks (medians and p99s against their references)")
-    b.add_argument("what", choices=["allocation", "run"])
+    b.add_argument("what", choices=["allocation", "run", "log"])
     b.add_argument("rest", nargs=argparse.REMAINDER)
+    _add_log_commands(sub)
+    _add_process_commands(sub)
     return p
+
+
+# ---------------------------------------------------------------------------------------------- processes
+_PROCESS_COMMANDS = ("router",)
+
+
+def _add_process_commands(sub: Any) -> None:
+    """The team as OS processes (DESIGN §1): one subcommand per process, and ``sitl`` to run them all."""
+
+    def common(name: str, help_text: str) -> argparse.ArgumentParser:
+        c: argparse.ArgumentParser = sub.add_parser(name, help=help_text)
+        c.add_argument("scenario", help="scenario TOML file (configs/*.toml)")
+        c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a scenario field, e.g. --set network.zenoh_router_endpoint=tcp/10.0.0.1:7447")
+        return c
+
+    r = common("router", "Zenoh router (zenoh-python in router mode) on the scenario's endpoint")
+    r.add_argument("--listen", help="endpoint to listen on (default: network.zenoh_router_endpoint)")
+    r.add_argument("--lease-ms", type=int, help="Zenoh link lease, ms (silent-peer detection time)")
+
+
+def _dispatch_process(args: argparse.Namespace) -> int:
+    sc = load_scenario(args.scenario, _parse_set(args.set))
+    if args.command == "router":
+        from qmhil.procs import router
+
+        return router.main(sc, endpoint=args.listen, lease_ms=args.lease_ms)
+    raise AssertionError(args.command)
+
+
+def _add_log_commands(sub: Any) -> None:
+    """``qmhil log {info,summary,plot,export} FILE``: review a recording."""
+    lg = sub.add_parser("log", help="review a recording (run.mcap): info, summary, plot, export")
+    lsub = lg.add_subparsers(dest="log_command", required=True)
+    li = lsub.add_parser("info", help="duration, channels (schema, count, rate, gaps), closed cleanly or not")
+    li.add_argument("file")
+    li.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    ls = lsub.add_parser("summary", help="the run's metrics recomputed from the recording (summary.json keys)")
+    ls.add_argument("file")
+    ls.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    lp = lsub.add_parser("plot", help="PNG figures (object tracking, contact forces, margins, setpoints, ...)")
+    lp.add_argument("file")
+    lp.add_argument("--out", help="output directory (default: figures/ next to FILE)")
+    le = lsub.add_parser("export", help="one channel to CSV (nested fields flattened: v_0, v_1, ...)")
+    le.add_argument("file")
+    le.add_argument("--topic", required=True, help="channel topic, e.g. /vehicle/0/status")
+    le.add_argument("--csv", help="output file (default: stdout)")
+
+
+def _log_main(args: argparse.Namespace) -> int:
+    """Dispatch ``qmhil log``; a file that is not MCAP (or unreadable) is one line on stderr and exit 2."""
+    from qmhil.log import LogError, NotMcapError
+
+    try:
+        if args.log_command == "info":
+            from qmhil.log.info import info_main
+
+            return info_main(args.file, args.json)
+        if args.log_command == "summary":
+            from qmhil.log.summary import summary_main
+
+            return summary_main(args.file, args.json)
+        if args.log_command == "plot":
+            from qmhil.log.plot import plot_main
+
+            return plot_main(args.file, args.out)
+        if args.log_command == "export":
+            from qmhil.log.export import export_main
+
+            return export_main(args.file, args.topic, args.csv)
+    except NotMcapError as e:
+        print(f"qmhil: {args.file}: not an MCAP file ({e})", file=sys.stderr)
+        return 2
+    except FileNotFoundError:
+        print(f"qmhil: {args.file}: no such file", file=sys.stderr)
+        return 2
+    except (LogError, OSError) as e:
+        print(f"qmhil: {args.file}: {e}", file=sys.stderr)
+        return 2
+    return 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,9 +181,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "run":
             return run_main(args.scenario, args.out, args.duration, args.seed, _parse_set(args.set), args.quiet)
+        if args.command == "log":
+            return _log_main(args)
         if args.command == "bench":
             bench = importlib.import_module(f"qmhil.bench.{args.what}")
             return int(bench.main(args.rest) or 0)
+        if args.command in _PROCESS_COMMANDS:
+            return _dispatch_process(args)
     except ConfigError as e:
         print(f"qmhil: config error: {e}", file=sys.stderr)
         return 2

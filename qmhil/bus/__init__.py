@@ -1,0 +1,46 @@
+"""The team's message bus (DESIGN §4): schemas, key expressions and Zenoh sessions."""
+
+from qmhil.bus.keys import KeyInfo, TeamKeys
+from qmhil.bus.messages import (
+    MESSAGE_TYPES,
+    SCHEMA_VERSION,
+    AgentStatus,
+    AllocationReport,
+    ArmCommand,
+    ArmState,
+    BusMessage,
+    FtSample,
+    LoopStats,
+    MessageError,
+    ObjectReference,
+    ObjectState,
+    PlantTruth,
+    VehicleSetpoint,
+    decode,
+    encode,
+    schema,
+    validate,
+)
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "SCHEMA_VERSION",
+    "AgentStatus",
+    "AllocationReport",
+    "ArmCommand",
+    "ArmState",
+    "BusMessage",
+    "FtSample",
+    "KeyInfo",
+    "LoopStats",
+    "MessageError",
+    "ObjectReference",
+    "ObjectState",
+    "PlantTruth",
+    "TeamKeys",
+    "VehicleSetpoint",
+    "decode",
+    "encode",
+    "schema",
+    "validate",
+]

@@ -1,0 +1,336 @@
+"""The bus schemas (DESIGN §4): one frozen ``msgspec.Struct`` per message, JSON on the wire.
+
+Every message carries ``v`` (schema version, :data:`SCHEMA_VERSION`), ``t_ns`` (integer nanoseconds of
+the producer's clock; in SITL the plant's simulated clock since the plant started, which every node
+shares) and ``seq`` (per-publisher sequence number, from 0). Frames and units are in the field names
+(NED world ``W``, body FRD ``B``, sensor ``S``; newtons, metres, radians).
+
+:func:`encode` refuses a message that would not survive the trip (non-finite numbers — msgspec would
+write them as ``null`` — or a non-unit quaternion); :func:`decode` parses with the exact type (wrong
+types, wrong vector lengths, out-of-range numbers and unknown versions are rejected by msgspec) and
+then runs the same :func:`validate`. A message that fails either never reaches a control law or an
+actuator: the receiver counts it and drops it.
+
+:func:`schema` gives the JSON Schema of a message type (recorded beside the data); :data:`MESSAGE_TYPES`
+maps each key-expression kind (``"vehicle/setpoint"`` …) to its type.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
+
+import msgspec
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:  # the node layer pulls in the allocators; the router and recorder do not need it
+    from qmhil.nodes.supervisor import VehicleCommand
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "MESSAGE_TYPES",
+    "BusMessage",
+    "LoopStats",
+    "ObjectState",
+    "ObjectReference",
+    "VehicleSetpoint",
+    "AgentStatus",
+    "FtSample",
+    "ArmState",
+    "ArmCommand",
+    "AllocationReport",
+    "PlantTruth",
+    "MessageError",
+    "encode",
+    "decode",
+    "validate",
+    "schema",
+    "to_builtins",
+    "vec",
+]
+
+SCHEMA_VERSION = 1
+"""Bumped on any incompatible change of any message; decoders reject other versions."""
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+Phase = Literal["hold", "run"]
+"""``hold``: the plant holds the team still while the autopilots are armed; ``run``: physics runs."""
+
+_QUAT_TOL = 1e-3
+M = TypeVar("M", bound="BusMessage")
+
+
+class MessageError(ValueError):
+    """A message that must not be used: bad JSON, wrong types, non-finite values, wrong version."""
+
+
+class BusMessage(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Fields every bus message has."""
+
+    v: int = SCHEMA_VERSION
+    t_ns: int
+    """Producer clock, ns (SITL: the plant's simulated clock)."""
+    seq: int = 0
+    """Per-publisher sequence number."""
+
+
+class LoopStats(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A periodic loop's health, as measured by the process running it."""
+
+    ticks: int = 0
+    late: int = 0
+    """Ticks run a full period (or more) after they were due: the loop fell behind."""
+    rate_hz_wall: float = 0.0
+    """Ticks per wall-clock second since the first tick."""
+    rate_hz_sim: float = 0.0
+    """Ticks per second of the shared (simulated) clock since the first tick."""
+    compute_us_p50: float = 0.0
+    compute_us_p99: float = 0.0
+
+
+class ObjectState(BusMessage, frozen=True, kw_only=True):
+    """``object/state``: the object's pose and twist (mocap; the plant in SITL). Supervisor input."""
+
+    t_run_ns: int
+    """Scenario time: 0 until the plant releases the team (``phase == "run"``), then counting."""
+    phase: Phase
+    p_W: Vec3
+    v_W: Vec3
+    q_W_O: Quat
+    """Object → world, (w, x, y, z)."""
+    omega_W: Vec3
+
+
+class ObjectReference(BusMessage, frozen=True, kw_only=True):
+    """``object/reference``: the supervisor's desired object motion at ``t_run_ns``."""
+
+    t_run_ns: int
+    p_W: Vec3
+    v_W: Vec3
+    a_W: Vec3
+    q_W_O: Quat
+    omega_W: Vec3
+
+
+class VehicleSetpoint(BusMessage, frozen=True, kw_only=True):
+    """``vehicle/<i>/setpoint``: supervisor → agent i, what :class:`VehicleCommand` carries.
+
+    ``t_ns`` is the time of the object state it was computed from.
+    """
+
+    vehicle: int
+    f_e_d_W: Vec3
+    """Desired force of the object on the end-effector, N."""
+    p_o_W: Vec3
+    """Undeformed contact point on the object, m."""
+    v_o_W: Vec3
+    a_o_W: Vec3
+    yaw_d_rad: float
+    n_W: Vec3
+    """Inward contact normal (unit)."""
+    p_ref_W: Vec3
+    """Contact point at the object's reference pose, m."""
+    v_ref_W: Vec3
+
+    @classmethod
+    def from_command(cls, cmd: VehicleCommand, *, vehicle: int, t_ns: int, seq: int = 0) -> VehicleSetpoint:
+        return cls(
+            t_ns=t_ns, seq=seq, vehicle=vehicle, f_e_d_W=vec(cmd.f_e_d_W), p_o_W=vec(cmd.p_o_W),
+            v_o_W=vec(cmd.v_o_W), a_o_W=vec(cmd.a_o_W), yaw_d_rad=float(cmd.yaw_d_rad), n_W=vec(cmd.n_W),
+            p_ref_W=vec(cmd.p_ref_W), v_ref_W=vec(cmd.v_ref_W),
+        )  # fmt: skip
+
+    def to_command(self) -> VehicleCommand:
+        from qmhil.nodes.supervisor import VehicleCommand
+
+        a = _arr
+        return VehicleCommand(a(self.f_e_d_W), a(self.p_o_W), a(self.v_o_W), a(self.a_o_W), float(self.yaw_d_rad),
+                              a(self.n_W), a(self.p_ref_W), a(self.v_ref_W))  # fmt: skip
+
+
+class AgentStatus(BusMessage, frozen=True, kw_only=True):
+    """``vehicle/<i>/status``: agent i → supervisor (and the recorder)."""
+
+    vehicle: int
+    control: Literal["wait", "active", "hold", "land"]
+    """``wait``: no valid inputs yet; ``active``: control law running; ``hold``: an input is stale, the
+    last safe output is held; ``land``: held too long, landing requested from the autopilot."""
+    link_state: str
+    """The MAVLink link's state machine (``offboard_active`` when flying)."""
+    mode: str
+    """The autopilot's mode as its HEARTBEAT reports it (e.g. ``OFFBOARD``)."""
+    armed: bool
+    offboard: bool
+    link_healthy: bool
+    f_hat_W: Vec3
+    """Estimated force of the object on the end-effector, N."""
+    f_lpf_W: Vec3
+    """The paper's LPF baseline on the same measurements, N."""
+    f_d_W: Vec3
+    """The setpoint in use, N."""
+    q_d_WB: Quat
+    thrust_norm: float
+    sigma: float
+    omega_c: float
+    joint_torque_Nm: tuple[float, ...]
+    rejected_inputs: int = 0
+    stale_inputs: int = 0
+    setpoints_sent: int = 0
+    setpoints_refused: int = 0
+    bad_packets: int = 0
+    timesync_rtt_ns: int | None = None
+    loop: LoopStats = msgspec.field(default_factory=LoopStats)
+
+
+class FtSample(BusMessage, frozen=True, kw_only=True):
+    """``vehicle/<i>/ft``: the wrist F/T sensor: force of the object on the end-effector, sensor frame, N."""
+
+    vehicle: int
+    f_S: Vec3
+
+
+class ArmState(BusMessage, frozen=True, kw_only=True):
+    """``vehicle/<i>/arm/state``: the arm's joint encoders."""
+
+    vehicle: int
+    theta_rad: tuple[float, ...]
+    theta_dot_rad_s: tuple[float, ...]
+
+
+class ArmCommand(BusMessage, frozen=True, kw_only=True):
+    """``vehicle/<i>/arm/command``: agent i → the arm's joint drives, N·m. ``t_ns``: the agent tick's time."""
+
+    vehicle: int
+    joint_torque_Nm: tuple[float, ...]
+
+
+class AllocationReport(BusMessage, frozen=True, kw_only=True):
+    """``supervisor/allocation``: one supervisor tick's force distribution and its health."""
+
+    t_run_ns: int
+    feasible: bool
+    status: str
+    residual: float
+    solve_us: float
+    wrench_W: tuple[float, float, float, float, float, float]
+    """Desired object wrench [F; T], N and N·m."""
+    m_hat_kg: float
+    """The behaviour layer's object mass estimate."""
+    forces_W: tuple[Vec3, ...]
+    """Force on the object at each contact, N (the setpoints are their negatives)."""
+    friction_margin_N: tuple[float, ...]
+    agents_alive: tuple[int, ...]
+    """Vehicle indices whose agent liveliness token is present."""
+    loop: LoopStats = msgspec.field(default_factory=LoopStats)
+
+
+class PlantTruth(BusMessage, frozen=True, kw_only=True):
+    """``plant/truth``: SITL ground truth for the recorder and the run summary (no node subscribes)."""
+
+    t_run_ns: int
+    phase: Phase
+    object_p_W: Vec3
+    object_v_W: Vec3
+    object_q_W_O: Quat
+    object_mass_kg: float
+    contact_f_e_W: tuple[Vec3, ...]
+    """Force of the object on each end-effector, N."""
+    contact_engaged: tuple[bool, ...]
+    contact_margin_N: tuple[float, ...]
+    env_in_contact: bool
+    slip_events: int
+    contact_losses: int
+    min_friction_margin_N: float | None
+    """Smallest μ f_n − |f_t| over every engaged contact and every physics step since the release."""
+    new_contacts_s: tuple[float, ...]
+    """Scenario times of every new contact (grasp re-touch or environment), s."""
+    realtime_factor: float
+    loop: LoopStats = msgspec.field(default_factory=LoopStats)
+
+
+MESSAGE_TYPES: dict[str, type[BusMessage]] = {
+    "object/state": ObjectState,
+    "object/reference": ObjectReference,
+    "vehicle/setpoint": VehicleSetpoint,
+    "vehicle/status": AgentStatus,
+    "vehicle/ft": FtSample,
+    "vehicle/arm/state": ArmState,
+    "vehicle/arm/command": ArmCommand,
+    "supervisor/allocation": AllocationReport,
+    "plant/truth": PlantTruth,
+}
+"""Key-expression kind (the key with the team prefix and the vehicle index removed) → message type."""
+
+_ENCODER = msgspec.json.Encoder()
+_DECODERS: dict[type, msgspec.json.Decoder[Any]] = {}
+
+
+def vec(x: ArrayLike) -> Any:
+    """A numpy array (or sequence) as the tuple of floats a message field holds."""
+    return tuple(float(v) for v in np.asarray(x, dtype=float).reshape(-1))
+
+
+def validate(msg: BusMessage) -> None:
+    """Raise :class:`MessageError` unless every number is finite, ``v`` is current and quaternions are unit."""
+    if msg.v != SCHEMA_VERSION:
+        raise MessageError(f"{type(msg).__name__}: schema version {msg.v}, expected {SCHEMA_VERSION}")
+    if msg.t_ns < 0 or msg.seq < 0:
+        raise MessageError(f"{type(msg).__name__}: negative t_ns or seq")
+    for name in msg.__struct_fields__:
+        value = getattr(msg, name)
+        if not _finite(value):
+            raise MessageError(f"{type(msg).__name__}.{name}: non-finite value")
+        if name.startswith("q_") or name.endswith("_q_W_O"):
+            n = math.sqrt(sum(x * x for x in value))
+            if abs(n - 1.0) > _QUAT_TOL:
+                raise MessageError(f"{type(msg).__name__}.{name}: not a unit quaternion (norm {n:.6g})")
+
+
+def encode(msg: BusMessage) -> bytes:
+    """Validate and serialise to JSON (never puts a NaN on the wire)."""
+    validate(msg)
+    return _ENCODER.encode(msg)
+
+
+def decode(data: bytes | bytearray | memoryview | str, cls: type[M]) -> M:
+    """Parse and validate one message of type ``cls``; :class:`MessageError` on anything unusable."""
+    dec = _DECODERS.get(cls)
+    if dec is None:
+        dec = _DECODERS[cls] = msgspec.json.Decoder(cls)
+    try:
+        msg = dec.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        raise MessageError(f"{cls.__name__}: {e}") from None
+    validate(msg)
+    return msg  # type: ignore[no-any-return]
+
+
+def schema(cls: type[BusMessage]) -> dict[str, Any]:
+    """JSON Schema (draft 2020-12, as msgspec writes it) of one message type, with ``title`` set."""
+    s: dict[str, Any] = msgspec.json.schema(cls)
+    s.setdefault("title", f"qmhil.{cls.__name__}")
+    return s
+
+
+def to_builtins(msg: BusMessage) -> dict[str, Any]:
+    """The message as plain JSON-able data (for writers that re-serialise)."""
+    out: dict[str, Any] = msgspec.to_builtins(msg)
+    return out
+
+
+def _finite(value: Any) -> bool:
+    if isinstance(value, bool) or value is None or isinstance(value, str | int):
+        return True
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, tuple | list):
+        return all(_finite(v) for v in value)
+    if isinstance(value, msgspec.Struct):
+        return all(_finite(getattr(value, f)) for f in value.__struct_fields__)
+    return True
+
+
+def _arr(x: tuple[float, ...]) -> NDArray[np.float64]:
+    return np.array(x, dtype=float)
