@@ -7,12 +7,14 @@ thing for a 1 N and a 1 kN load.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg.lapack as lapack
 from numpy.typing import ArrayLike, NDArray
 
-from qmhil.allocation.grasp import _local_wrench_from_frames, contact_frames
+from qmhil.allocation.grasp import _frames, _local_wrench_from_frames
 from qmhil.allocation.result import AllocationResult
 
 FloatArray = NDArray[np.float64]
@@ -20,7 +22,7 @@ FloatArray = NDArray[np.float64]
 # Scaled wrench error accepted as "met" (relative to the force scale; far inside the 1e-4 contract).
 WRENCH_TOL_SCALED = 1e-7
 # Below this scaled wrench error no least-squares correction is attempted.
-_FIX_TOL_SCALED = 1e-11
+_FIX_TOL_SCALED = 1e-8
 _MAX_FIX_ROUNDS = 3
 
 
@@ -45,26 +47,16 @@ class Problem:
     """One tick's data, checked and scaled."""
 
     wrench: FloatArray  # (6,) [F; T], N and N·m
-    r: FloatArray  # (N, 3) contact points relative to the CoM, m
     frames: FloatArray  # (N, 3, 3) columns n, t1, t2
     M: FloatArray  # (6, 3N) local contact forces -> wrench, unscaled
     fn_max: FloatArray | None  # (N,) upper bounds, N (inf allowed), or None
     force_scale: float  # N
     length_scale: float  # m
     valid: bool  # False when an input is non-finite or a normal is zero
-
-    @property
-    def M_scaled(self) -> FloatArray:
-        """Wrench map with torque rows divided by ``length_scale`` (acts on scaled forces)."""
-        out = self.M.copy()
-        out[3:6] /= self.length_scale
-        return out
-
-    @property
-    def wrench_scaled(self) -> FloatArray:
-        out = self.wrench / self.force_scale
-        out[3:6] /= self.length_scale
-        return out
+    M_scaled: FloatArray  # (6, 3N) M with the torque rows divided by length_scale (acts on scaled forces)
+    wrench_scaled: FloatArray  # (6,) wrench / force_scale, torque also / length_scale
+    lo_scaled: FloatArray  # (N,) fn_min / force_scale
+    hi_scaled: FloatArray  # (N,) fn_max / force_scale (inf without a limit)
 
 
 def check_params(
@@ -98,18 +90,22 @@ def prepare(
 ) -> Problem:
     """Check shapes (``ValueError``), flag non-finite data (``valid=False``), build the wrench map."""
     n = params.n_contacts
-    w = np.asarray(wrench_W, dtype=np.float64).reshape(-1)
+    w = np.asarray(wrench_W, dtype=np.float64)
     p = np.asarray(contact_points_W, dtype=np.float64)
     nrm = np.asarray(normals_W, dtype=np.float64)
-    c = np.asarray(com_W, dtype=np.float64).reshape(-1)
+    c = np.asarray(com_W, dtype=np.float64)
     if w.shape != (6,):
-        raise ValueError(f"wrench_W must have 6 entries [F; T], got shape {np.shape(wrench_W)}")
+        if w.size != 6:
+            raise ValueError(f"wrench_W must have 6 entries [F; T], got shape {w.shape}")
+        w = w.reshape(6)
     if p.shape != (n, 3):
         raise ValueError(f"contact_points_W must have shape ({n}, 3), got {p.shape}")
     if nrm.shape != (n, 3):
         raise ValueError(f"normals_W must have shape ({n}, 3), got {nrm.shape}")
     if c.shape != (3,):
-        raise ValueError(f"com_W must have shape (3,), got {np.shape(com_W)}")
+        if c.size != 3:
+            raise ValueError(f"com_W must have shape (3,), got {c.shape}")
+        c = c.reshape(3)
     fmax: FloatArray | None = None
     if fn_max is not None:
         fmax = np.asarray(fn_max, dtype=np.float64)
@@ -119,32 +115,38 @@ def prepare(
             raise ValueError(f"fn_max must be None, a scalar or shape ({n},), got {fmax.shape}")
 
     r = p - c
-    norms = np.linalg.norm(nrm, axis=1)
-    valid = bool(
-        np.all(np.isfinite(w))
-        and np.all(np.isfinite(r))
-        and np.all(np.isfinite(norms))
-        and np.all(norms > 1e-12)
-        and (fmax is None or not np.any(np.isnan(fmax)))
-    )
+    norm_sq = (nrm * nrm).sum(axis=1)
+    checksum = float(w.sum() + r.sum() + norm_sq.sum())
+    valid = math.isfinite(checksum) and float(norm_sq.min()) > 1e-24
+    if valid and fmax is not None and np.isnan(fmax).any():
+        valid = False
     if not valid:
         frames = np.tile(np.eye(3), (n, 1, 1))
         zero_r = np.zeros((n, 3))
-        return Problem(w, zero_r, frames, _local_wrench_from_frames(zero_r, frames), fmax, 1.0, 1.0, False)
+        M = _local_wrench_from_frames(zero_r, frames)
+        return Problem(w, frames, M, fmax, 1.0, 1.0, False, M, np.zeros(6), np.zeros(n), np.full(n, np.inf))
 
-    frames = contact_frames(nrm)
+    frames = _frames(nrm / np.sqrt(norm_sq)[:, None])
     M = _local_wrench_from_frames(r, frames)
-    length_scale = float(np.max(np.linalg.norm(r, axis=1)))
+    length_scale = math.sqrt(float((r * r).sum(axis=1).max()))
     if not length_scale > 1e-9:
         length_scale = 1.0
-    force_scale = max(float(np.linalg.norm(w[0:3])), float(np.linalg.norm(w[3:6])) / length_scale, params.fn_min)
-    if fmax is not None:
+    force = w[0:3]
+    torque = w[3:6]
+    force_scale = max(math.sqrt(float(force @ force)), math.sqrt(float(torque @ torque)) / length_scale, params.fn_min)
+    if force_scale <= 0.0 and fmax is not None:
         finite = fmax[np.isfinite(fmax)]
-        if finite.size and force_scale <= 0.0:
-            force_scale = float(np.max(np.abs(finite)))
+        if finite.size:
+            force_scale = float(np.abs(finite).max())
     if not force_scale > 1e-12:
         force_scale = 1.0
-    return Problem(w, r, frames, M, fmax, force_scale, length_scale, True)
+    M_s = M.copy()
+    M_s[3:6] *= 1.0 / length_scale
+    w_s = w * (1.0 / force_scale)
+    w_s[3:6] *= 1.0 / length_scale
+    lo_s = np.full(n, params.fn_min / force_scale)
+    hi_s = np.full(n, np.inf) if fmax is None else fmax * (1.0 / force_scale)
+    return Problem(w, frames, M, fmax, force_scale, length_scale, True, M_s, w_s, lo_s, hi_s)
 
 
 def finalize(
@@ -164,34 +166,37 @@ def finalize(
     """
     n = params.n_contacts
     solver_ok = status in ("optimal", "inaccurate", "approximate")
-    if x_local is None or x_local.shape != (3 * n,) or not np.all(np.isfinite(x_local)):
+    if x_local is None or x_local.shape != (3 * n,) or not math.isfinite(float(x_local.sum())):
         x_local = np.zeros(3 * n)
         if solver_ok:
             status, solver_ok = "numerical_error", False
     X = _project(params, prob, x_local.reshape(n, 3).copy())
     if prob.valid:
         err = _scaled_error(prob, X)
-        if solver_ok:
-            M_s = prob.M_scaled
+        err_norm = math.sqrt(float(err @ err))
+        if solver_ok and err_norm > _FIX_TOL_SCALED:
             for _ in range(_MAX_FIX_ROUNDS):
-                if float(np.linalg.norm(err)) <= _FIX_TOL_SCALED:
-                    break
-                dx, *_ = np.linalg.lstsq(M_s, -err, rcond=None)
+                dx = _min_norm_step(prob.M_scaled, -err)
                 X = _project(params, prob, X + prob.force_scale * dx.reshape(n, 3))
                 err = _scaled_error(prob, X)
-        err_norm = float(np.linalg.norm(err))
+                err_norm = math.sqrt(float(err @ err))
+                if err_norm <= _FIX_TOL_SCALED:
+                    break
     else:
-        err_norm = np.inf
+        err_norm = math.inf
 
     x = X.reshape(-1)
-    forces = np.einsum("nij,nj->ni", prob.frames, X)
-    residual = float(np.linalg.norm(prob.M @ x - prob.wrench)) if prob.valid else float("inf")
-    if not np.isfinite(residual):
-        residual = float("inf")
+    forces = np.matmul(prob.frames, X[:, :, None])[:, :, 0]
+    if prob.valid:
+        raw = prob.M @ x - prob.wrench
+        residual = math.sqrt(float(raw @ raw))
+    else:
+        residual = math.inf
     f_n = X[:, 0].copy()
     f_s = X[:, 1:3].copy()
-    objective = float(params.alpha_n * f_n @ f_n + params.alpha_s * np.sum(f_s * f_s))
-    margin = params.mu * f_n - np.linalg.norm(f_s, axis=1)
+    shear = np.sqrt((f_s * f_s).sum(axis=1))
+    objective = float(params.alpha_n * (f_n @ f_n) + params.alpha_s * (shear @ shear))
+    margin = params.mu * f_n - shear
 
     feasible = solver_ok and err_norm <= WRENCH_TOL_SCALED
     violated: str | None = None
@@ -246,19 +251,30 @@ def diagnose(
 
 def _project(params: Params, prob: Problem, X: FloatArray) -> FloatArray:
     """Project local forces (N, 3) onto ``fn_min ≤ f_n ≤ fn_max`` and ``‖f_s‖ ≤ μ_eff f_n`` (in place)."""
-    fn = np.maximum(X[:, 0], params.fn_min)
+    fn = X[:, 0]
+    if float(fn.min()) < params.fn_min:
+        np.maximum(fn, params.fn_min, out=fn)
     if prob.fn_max is not None:
-        fn = np.minimum(fn, np.maximum(prob.fn_max, params.fn_min))
-    X[:, 0] = fn
-    shear = np.linalg.norm(X[:, 1:3], axis=1)
+        np.minimum(fn, np.maximum(prob.fn_max, params.fn_min), out=fn)
+    shear = np.sqrt(X[:, 1] * X[:, 1] + X[:, 2] * X[:, 2])
     limit = params.mu_eff * fn
     over = shear > limit
-    if np.any(over):
+    if over.any():
         X[over, 1:3] *= (limit[over] / shear[over])[:, None]
     return X
 
 
+def _min_norm_step(A: FloatArray, b: FloatArray) -> FloatArray:
+    """Minimum-norm solution of the wide system A x = b (LAPACK dgels; SVD if A is rank deficient)."""
+    m, n = A.shape
+    padded = np.zeros(max(m, n))
+    padded[:m] = b
+    _, sol, info = lapack.dgels(A, padded)
+    x = np.asarray(sol[:n], dtype=np.float64)
+    if info != 0 or not np.isfinite(x).all():
+        x = np.asarray(np.linalg.lstsq(A, b, rcond=None)[0], dtype=np.float64)
+    return x
+
+
 def _scaled_error(prob: Problem, X: FloatArray) -> FloatArray:
-    err = (prob.M @ X.reshape(-1) - prob.wrench) / prob.force_scale
-    err[3:6] /= prob.length_scale
-    return err
+    return prob.M_scaled @ (X.reshape(-1) * (1.0 / prob.force_scale)) - prob.wrench_scaled

@@ -27,19 +27,14 @@ def tangent_basis(n: ArrayLike) -> tuple[FloatArray, FloatArray]:
     axis least aligned with ``n`` (lowest index on ties) with its ``n`` component removed, ``t2 = n × t1``.
     """
     n_arr = np.asarray(n, dtype=np.float64)
-    if n_arr.shape[-1:] != (3,):
+    if n_arr.ndim == 0 or n_arr.shape[-1] != 3:
         raise ValueError(f"normal must have a trailing dimension of 3, got shape {n_arr.shape}")
-    norm = np.linalg.norm(n_arr, axis=-1, keepdims=True)
-    if np.any(~np.isfinite(norm)) or np.any(norm <= 0.0):
+    flat = n_arr.reshape(-1, 3)
+    norm = np.sqrt((flat * flat).sum(axis=1))
+    if not (np.isfinite(norm).all() and norm.min(initial=1.0) > 0.0):
         raise ValueError("normals must be finite and non-zero")
-    n_unit = n_arr / norm
-    helper_axis = np.argmin(np.abs(n_unit), axis=-1)
-    helper = np.zeros_like(n_unit)
-    np.put_along_axis(helper, helper_axis[..., None], 1.0, axis=-1)
-    t1 = helper - np.sum(helper * n_unit, axis=-1, keepdims=True) * n_unit
-    t1 = t1 / np.linalg.norm(t1, axis=-1, keepdims=True)
-    t2 = np.cross(n_unit, t1)
-    return t1, t2
+    t1, t2 = _tangents(flat / norm[:, None])
+    return t1.reshape(n_arr.shape), t2.reshape(n_arr.shape)
 
 
 def contact_frames(normals_W: ArrayLike) -> FloatArray:
@@ -50,9 +45,8 @@ def contact_frames(normals_W: ArrayLike) -> FloatArray:
     n_arr = np.asarray(normals_W, dtype=np.float64)
     if n_arr.ndim != 2 or n_arr.shape[1] != 3:
         raise ValueError(f"normals_W must have shape (N, 3), got {n_arr.shape}")
-    n_unit = n_arr / np.linalg.norm(n_arr, axis=1, keepdims=True)
-    t1, t2 = tangent_basis(n_unit)
-    return np.stack([n_unit, t1, t2], axis=2)
+    n_unit = n_arr / np.sqrt((n_arr * n_arr).sum(axis=1))[:, None]
+    return _frames(n_unit)
 
 
 def grasp_matrix(contact_points_W: ArrayLike, com_W: ArrayLike) -> FloatArray:
@@ -89,15 +83,47 @@ def local_wrench_matrix(contact_points_W: ArrayLike, normals_W: ArrayLike, com_W
 
 # --- private helpers -------------------------------------------------------------------------------
 
+# cross(a, b) = a[_P1] * b[_P2] - a[_P2] * b[_P1] along the vector axis.
+_P1 = np.array([1, 2, 0])
+_P2 = np.array([2, 0, 1])
+_EYE3 = np.eye(3)
+
 
 def _skew(v: FloatArray) -> FloatArray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+def _tangents(n_unit: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Tangents of unit normals (N, 3): t1 = e_a − n_a n normalised (a = least aligned axis), t2 = n × t1.
+
+    Written with ``take`` rather than fancy indexing: this runs every tick and numpy's 2-D fancy
+    indexing costs microseconds per call.
+    """
+    axis = np.abs(n_unit).argmin(axis=1)
+    helper = _EYE3.take(axis, axis=0)
+    n_a = n_unit.reshape(-1).take(3 * np.arange(n_unit.shape[0]) + axis)
+    t1 = helper - n_a[:, None] * n_unit
+    t1 *= (1.0 / np.sqrt((t1 * t1).sum(axis=1)))[:, None]
+    t2 = n_unit.take(_P1, axis=1) * t1.take(_P2, axis=1) - n_unit.take(_P2, axis=1) * t1.take(_P1, axis=1)
+    return t1, t2
+
+
+def _frames(n_unit: FloatArray) -> FloatArray:
+    """Columns (n, t1, t2) per contact, (N, 3, 3)."""
+    t1, t2 = _tangents(n_unit)
+    frames = np.empty((n_unit.shape[0], 3, 3))
+    frames[:, :, 0] = n_unit
+    frames[:, :, 1] = t1
+    frames[:, :, 2] = t2
+    return frames
+
+
 def _local_wrench_from_frames(r: FloatArray, frames: FloatArray) -> FloatArray:
     """``[R_i; r_i × R_i]`` stacked over contacts as a (6, 3N) matrix; ``frames`` is (N, 3, 3)."""
     n_contacts = frames.shape[0]
-    torque = np.cross(r[:, :, None], frames, axis=1)  # (N, 3, 3): column j is r_i × R_i[:, j]
+    torque = r.take(_P1, axis=1)[:, :, None] * frames.take(_P2, axis=1) - r.take(_P2, axis=1)[:, :, None] * (
+        frames.take(_P1, axis=1)
+    )
     out = np.empty((6, 3 * n_contacts))
     out[0:3] = frames.transpose(1, 0, 2).reshape(3, 3 * n_contacts)
     out[3:6] = torque.transpose(1, 0, 2).reshape(3, 3 * n_contacts)

@@ -1,38 +1,39 @@
 """Production allocator: OSQP on inscribed friction pyramids, made exact by a KKT polish.
 
 Each friction cone ``‖f_s‖ ≤ μ_eff f_n`` is replaced by an inscribed k-facet pyramid: a regular polygon
-with its vertices on the circle of radius ``μ_eff f_n`` in the tangent plane, so no solution of the QP
-can slip. The pyramid of each contact is rotated so that a vertex lies on that contact's last shear
-direction, where the approximation is exact. A fixed inscribed pyramid still loses up to
-``1 − cos(π/k)`` of the friction elsewhere (7.6 % for k = 8): it over-squeezes and reports false
-infeasibility near the cone boundary. Refining the polygon itself (more facets near the shear) gives
-nearly parallel facets, on which OSQP's ADMM needs thousands of iterations. So the QP is used for what
-it is good at, finding which constraints are active, and the answer is then made exact:
+with its vertices on the circle of radius ``μ_eff f_n`` in the tangent plane, so no QP solution can
+slip. Each contact's pyramid is rotated so that a vertex lies on that contact's last shear direction.
+A fixed inscribed pyramid still loses up to ``1 − cos(π/k)`` of the friction elsewhere (7.6 % for
+k = 8): it over-squeezes and reports false infeasibility near the cone boundary. Refining the polygon
+itself (denser facets round the shear) makes nearly parallel facets, on which OSQP's ADMM needs
+thousands of iterations; so the QP is used for what it does well, finding the active constraints, and
+the answer is then made exact:
 
-1. *Polish.* With that active set (contacts whose shear is on the cone, normal forces at a bound,
-   unloaded contacts), Newton's method on the KKT system with the exact cone curvature gives the
-   exact SOCP optimum in a few dense 3N+6+… solves. Every KKT condition of the full problem is then
-   checked (multiplier signs, cones and bounds of the other contacts, dual-cone condition at unloaded
-   contacts); the problem is convex, so a point that passes is the exact optimum and cannot slip. A
-   failed check corrects the active set and Newton resumes, a few times at most.
-2. *Warm start.* Tick to tick the active set rarely changes: the previous tick's forces and active set
-   go straight into the polish, and only when its checks fail is the QP solved (warm-started, with the
-   pyramids re-aligned to the previous shear).
-3. *Fallbacks.* If the polish fails after the inscribed QP, the pyramids are re-aligned with the QP's
-   shear and it is tried again; failing that, the inscribed QP's solution is returned as it is
-   (feasible, status ``"approximate"``). If the inscribed QP is infeasible, the circumscribed pyramid
-   (a relaxation, facets tangent at the same directions) is solved: if it is infeasible too, so is the
-   exact problem; otherwise its solution seeds the polish. When everything fails, a QP with the wrench
-   equality softened gives the best-effort forces and the most sensitive constraint is named.
+1. *Polish* (:mod:`qmhil.allocation._exact`): with that active set (contacts on their cone, normal
+   forces at a bound, unloaded contacts), Newton's method on the KKT system with the cone built into
+   the parametrisation gives the exact SOCP optimum; every KKT condition of the full problem is then
+   checked, so an accepted point is the exact optimum and cannot slip.
+2. *Warm start*: tick to tick the active set rarely changes, so the previous tick's forces, active set,
+   multipliers and KKT factorisation go straight into the polish (chord steps); the QP is solved
+   (warm-started, pyramids re-aligned with the last shear) only when the checks fail.
+3. *SQP*: when the polish of a QP answer fails, OSQP solves SQP steps (the circumscribed pyramid,
+   whose facet at the current shear is the cone's tangent plane, with the cone's curvature added to
+   the objective) and each answer is polished again.
+4. *Fallbacks*: if the inscribed QP is infeasible, the circumscribed pyramid (a relaxation) decides:
+   infeasible there means infeasible; otherwise its answer seeds the polish. Without an exact answer,
+   the inscribed QP on the best shear directions found is returned (feasible, status
+   ``"approximate"``). When everything fails, a QP with the wrench equality softened gives the
+   best-effort forces and the most sensitive constraint is named.
 
 The OSQP problem is set up once per team size with a fixed sparsity pattern (the wrench rows are stored
 dense, explicit zeros included); each QP solve only rewrites values, assembled by a few vectorised
-assignments into a preallocated array.
+assignments into preallocated arrays, and pushed with one ``update`` call.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import osqp
@@ -50,8 +51,10 @@ _TWO_PI = 2.0 * np.pi
 # on it; the result must then hold to _EXACT_TOL.
 _TIGHT_TOL = 1e-5
 _EXACT_TOL = 1e-11
-# A contact is on its pyramid's boundary when a facet is within this (scaled) of tight.
-_ACTIVE_TOL = 1e-6
+# Relative tolerance of the active-set guess from a QP solution (see _PyramidQP.active_set).
+_ACTIVE_TOL = 1e-4
+# QP outcomes whose iterate is worth polishing (the polish checks optimality itself).
+_SEED_STATUSES = ("optimal", "inaccurate", "max_iter")
 
 
 @dataclass(frozen=True)
@@ -61,7 +64,9 @@ class PyramidSettings:
     reuse_active_set: bool = True
     """Try the previous tick's active set in the exact polish before solving the QP."""
     max_refinements: int = 2
-    """QP re-solves with re-aligned pyramids when the polish fails."""
+    """Inscribed-QP re-solves on the best shear directions found when polish and SQP fail."""
+    max_sqp: int = 4
+    """SQP steps (one QP each) when the polish of a QP solution fails."""
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000
@@ -82,8 +87,9 @@ class _Template:
 
 @dataclass(frozen=True)
 class _Warm:
-    forces_W: FloatArray  # (N, 3) last exact solution, N
-    active: ActiveSet
+    active: ActiveSet  # of the last exact solution
+    lam: FloatArray  # (6,) its wrench multipliers (scaled)
+    factor: object  # its KKT factorisation (opaque, see solve_kkt)
 
 
 class PyramidAllocator:
@@ -117,8 +123,9 @@ class PyramidAllocator:
         self._soft = _PyramidQP(self._params, self._k, self._settings, soft=True)
         weights = np.tile([self._params.alpha_n, self._params.alpha_s, self._params.alpha_s], n_contacts)
         self._p = 2.0 * weights / np.max(weights)
-        self._shear_dir_W: FloatArray | None = None  # (N, 3) unit vectors, NaN rows where unknown
+        self._last_forces_W: FloatArray | None = None  # (N, 3) last answer, N
         self._warm: _Warm | None = None
+        self._layouts: dict[bytes, Any] = {}  # index maps of the polish, by contact states
 
     @property
     def n_contacts(self) -> int:
@@ -134,7 +141,7 @@ class PyramidAllocator:
 
     def reset(self) -> None:
         """Forget the warm start (forces, active set, shear directions and OSQP's iterate)."""
-        self._shear_dir_W = None
+        self._last_forces_W = None
         self._warm = None
         self._hard.reset()
         self._soft.reset()
@@ -154,51 +161,61 @@ class PyramidAllocator:
         if prob.fn_max is not None and np.any(prob.fn_max < params.fn_min):
             i = int(np.argmax(prob.fn_max < params.fn_min))
             return finalize(params, prob, None, "infeasible", 0, f"normal_force_max[{i}]")
-        qp = self._hard
-        qp.load(prob)
+        if not prob.wrench.any() and params.fn_min == 0.0:
+            return finalize(params, prob, np.zeros(3 * params.n_contacts), "optimal", 0)
         iterations = 0
+        last_local = self._last_local(prob)
 
         # 1. The previous tick's active set, straight into the exact polish.
-        if self._settings.reuse_active_set and self._warm is not None:
-            x0 = np.einsum("nji,nj->ni", prob.frames, self._warm.forces_W).reshape(-1) / prob.force_scale
-            kkt = self._polish(x0, self._warm.active)
+        warm = self._warm
+        if self._settings.reuse_active_set and warm is not None and last_local is not None:
+            kkt = self._polish(prob, last_local, warm.active, warm.lam, warm.factor)
             if kkt is not None:
                 return self._accept(prob, kkt, kkt.iterations)
 
-        # 2. Inscribed pyramids aligned with the last shear, then the polish.
-        phi = self._warm_angles(prob)
-        safe_x: FloatArray | None = None
-        for _ in range(self._settings.max_refinements + 1):
-            qp.set_pyramids(phi, self._inner)
-            x, _y, status, iters = qp.solve()
-            iterations += iters
-            if x is None or status not in ("optimal", "inaccurate"):
-                break
-            safe_x = x
-            x_s = x / prob.force_scale
-            kkt = self._polish(x_s, qp.active_set(x_s))
-            if kkt is not None:
-                return self._accept(prob, kkt, iterations + kkt.iterations)
-            phi = _shear_angles(x, phi, prob.force_scale)
-        if safe_x is not None:
-            self._warm = None
-            self._remember_directions(prob, safe_x)
-            return finalize(params, prob, safe_x, "approximate", iterations)
-
-        # 3. Inscribed QP infeasible: the circumscribed relaxation decides and seeds the polish.
-        qp.set_pyramids(phi, self._outer)
-        x, _y, status, iters = qp.solve()
+        # 2. Inscribed pyramids with a vertex on the last shear; if infeasible, the circumscribed
+        #    relaxation (facets tangent at the same directions) decides and seeds the polish.
+        qp = self._hard
+        qp.load(prob)
+        if last_local is not None:
+            qp.warm_start(last_local)
+        phi = self._warm_angles(last_local, params.n_contacts)
+        qp.set_curvature(None)
+        qp.set_pyramids(phi, self._inner)
+        x, y, status, iters = qp.solve()
         iterations += iters
+        safe_x: FloatArray | None = None
+        relaxation_infeasible = False
         if x is not None and status in ("optimal", "inaccurate"):
-            x_s = x / prob.force_scale
-            kkt = self._polish(x_s, qp.active_set(x_s))
-            if kkt is not None:
-                return self._accept(prob, kkt, iterations + kkt.iterations)
-            phi = _shear_angles(x, phi, prob.force_scale)
-        relaxation_infeasible = status == "infeasible"
+            safe_x = x  # inside the inscribed pyramids: cannot slip
+        elif status != "max_iter":
+            qp.set_pyramids(phi, self._outer)
+            x, y, status, iters = qp.solve()
+            iterations += iters
+            relaxation_infeasible = status == "infeasible"
 
-        # 4. Best effort with the wrench softened, and the constraint that blocks it.
-        self._warm = None
+        # 3. Polish the QP's answer, directly or after SQP steps.
+        if x is not None and y is not None and status in _SEED_STATUSES:
+            kkt, iters, phi = self._polish_or_sqp(prob, x, y, phi)
+            iterations += iters
+            if kkt is not None:
+                return self._accept(prob, kkt, iterations)
+            # 4. No exact answer: inscribed pyramids on the best shear directions found, kept if better.
+            for _ in range(self._settings.max_refinements):
+                qp.set_pyramids(phi, self._inner)
+                x, y, status, iters = qp.solve()
+                iterations += iters
+                if x is None or status not in ("optimal", "inaccurate"):
+                    break
+                if safe_x is None or _objective(self._p, x) < _objective(self._p, safe_x):
+                    safe_x = x
+                phi = _shear_angles(x, phi, prob.force_scale)
+            if safe_x is not None:
+                result = finalize(params, prob, safe_x, "approximate", iterations)
+                self._remember(result.forces_W)
+                return result
+
+        # 5. Best effort with the wrench softened, and the constraint that blocks it.
         soft = self._soft
         soft.load(prob)
         soft.set_pyramids(phi, self._inner)
@@ -206,54 +223,111 @@ class PyramidAllocator:
         iterations += iters
         hint = None
         if x_soft is not None and y_soft is not None and status_soft in ("optimal", "inaccurate"):
+            if not relaxation_infeasible:
+                # Near the feasibility boundary the best-effort point is the best seed for the polish.
+                x_s = x_soft / prob.force_scale
+                kkt = self._polish(prob, x_s, soft.active_set(x_s))
+                if kkt is not None:
+                    return self._accept(prob, kkt, iterations + kkt.iterations)
             hint = diagnose(prob, params, x_soft[0::3], *soft.duals(y_soft, self._inner.c))
-            self._remember_directions(prob, x_soft)
         else:
             x_soft = None
         reported = "infeasible" if relaxation_infeasible or status in ("optimal", "inaccurate") else status
-        return finalize(params, prob, x_soft, reported, iterations, hint)
+        result = finalize(params, prob, x_soft, reported, iterations, hint)
+        self._remember(result.forces_W if x_soft is not None else None)
+        return result
 
     # --- internals ---------------------------------------------------------------------------------
 
-    def _polish(self, x0_s: FloatArray, active: ActiveSet) -> KKTPoint | None:
+    def _polish_or_sqp(
+        self, prob: Problem, x: FloatArray, y: FloatArray, phi: FloatArray
+    ) -> tuple[KKTPoint | None, int, FloatArray]:
+        """Polish a QP solution; if that fails, SQP steps (OSQP with the cone linearised at the current
+        shear and its curvature in the objective), polishing after each.
+
+        Returns (exact point or None, iterations, the last shear angles)."""
+        qp = self._hard
+        x_s = x / prob.force_scale
+        phi = _shear_angles(x_s, phi, 1.0)
+        kkt = self._polish(prob, x_s, qp.active_set(x_s))
+        if kkt is not None:
+            return kkt, kkt.iterations, phi
+        iterations = 0
+        nu = qp.cone_multipliers(y)
+        for _ in range(self._settings.max_sqp):
+            X = x_s.reshape(-1, 3)
+            shear = np.hypot(X[:, 1], X[:, 2])
+            has_shear = shear > 1e-9
+            phi = np.where(has_shear, np.arctan2(X[:, 2], X[:, 1]), phi)
+            u1, u2 = np.cos(phi), np.sin(phi)
+            weight = np.where(has_shear & (nu > 0.0), nu / np.maximum(shear, 1e-300), 0.0)
+            curvature = weight[:, None] * np.stack([1.0 - u1 * u1, -u1 * u2, 1.0 - u2 * u2], axis=1)
+            qp.set_curvature(curvature, x_s)
+            qp.set_pyramids(phi, self._outer)
+            x_new, y_new, status, iters = qp.solve()
+            iterations += iters
+            if x_new is None or y_new is None or status not in _SEED_STATUSES:
+                break
+            x_s = x_new / prob.force_scale
+            nu = qp.cone_multipliers(y_new)
+            kkt = self._polish(prob, x_s, qp.active_set(x_s))
+            if kkt is not None:
+                qp.set_curvature(None)
+                return kkt, iterations + kkt.iterations, phi
+        qp.set_curvature(None)
+        return None, iterations, _shear_angles(x_s, phi, 1.0)
+
+    def _polish(
+        self,
+        prob: Problem,
+        x0_s: FloatArray,
+        active: ActiveSet,
+        lam0: FloatArray | None = None,
+        factor0: object = None,
+    ) -> KKTPoint | None:
         mu_eff = self._params.mu_eff
         if mu_eff <= 0.0:
             return None  # the pyramid is exact (f_s = 0); nothing to polish
-        qp = self._hard
-        return solve_kkt(qp.M_s, qp.w_s, self._p, mu_eff, qp.lo_s, qp.hi_s, x0_s, active)
+        return solve_kkt(
+            prob.M_scaled,
+            prob.wrench_scaled,
+            self._p,
+            mu_eff,
+            prob.lo_scaled,
+            prob.hi_scaled,
+            x0_s,
+            active,
+            lam0=lam0,
+            factor0=factor0,
+            layouts=self._layouts,
+        )
 
     def _accept(self, prob: Problem, kkt: KKTPoint, iterations: int) -> AllocationResult:
-        x = kkt.x * prob.force_scale
-        result = finalize(self._params, prob, x, "optimal", iterations)
-        if result.feasible:
-            self._warm = _Warm(result.forces_W.copy(), kkt.active)
-            self._hard.warm_start(kkt.x)
-        else:
-            self._warm = None
-        self._remember_directions(prob, x)
+        result = finalize(self._params, prob, kkt.x * prob.force_scale, "optimal", iterations)
+        self._last_forces_W = result.forces_W
+        self._warm = _Warm(kkt.active, kkt.lam, kkt.factor) if result.feasible else None
         return result
 
-    def _warm_angles(self, prob: Problem) -> FloatArray:
-        """Previous shear directions as angles in the current tangent bases (0 where unknown)."""
-        phi = np.zeros(prob.frames.shape[0])
-        if self._shear_dir_W is None:
-            return phi
-        d = self._shear_dir_W
-        c1 = np.einsum("ni,ni->n", d, prob.frames[:, :, 1])
-        c2 = np.einsum("ni,ni->n", d, prob.frames[:, :, 2])
-        known = np.isfinite(c1) & (np.hypot(c1, c2) > 1e-3)
-        phi[known] = np.arctan2(c2[known], c1[known])
-        return phi
+    def _last_local(self, prob: Problem) -> FloatArray | None:
+        """The last answer's world forces in this tick's contact frames, scaled (None at first)."""
+        if self._last_forces_W is None:
+            return None
+        local = np.matmul(self._last_forces_W[:, None, :], prob.frames)[:, 0, :]
+        return local.reshape(-1) * (1.0 / prob.force_scale)
 
-    def _remember_directions(self, prob: Problem, x: FloatArray) -> None:
-        X = x.reshape(-1, 3)
-        shear = np.hypot(X[:, 1], X[:, 2])
-        has_shear = shear > 1e-9 * prob.force_scale
-        d_W = X[:, 1:2] * prob.frames[:, :, 1] + X[:, 2:3] * prob.frames[:, :, 2]
-        d_W = d_W / np.maximum(shear, 1e-300)[:, None]
-        if self._shear_dir_W is None:
-            self._shear_dir_W = np.full_like(d_W, np.nan)
-        self._shear_dir_W[has_shear] = d_W[has_shear]
+    @staticmethod
+    def _warm_angles(last_local: FloatArray | None, n: int) -> FloatArray:
+        """Shear directions of the last answer as angles in this tick's tangent bases (0 where none)."""
+        if last_local is None:
+            return np.zeros(n)
+        X = last_local.reshape(n, 3)
+        return _shear_angles(X, np.zeros(n), 1e-6 * max(float(np.abs(X).max()), 1e-300))
+
+    def _remember(self, forces_W: FloatArray | None) -> None:
+        """Keep an answer that is not an exact optimum for the pyramid orientation only."""
+        self._warm = None
+        if forces_W is not None:
+            self._last_forces_W = forces_W
 
 
 class _PyramidQP:
@@ -261,7 +335,10 @@ class _PyramidQP:
 
     Variables (scaled): per contact ``[f_n, f_s1, f_s2]`` then, for the soft variant, the six wrench
     errors ``e``. Rows: 6 wrench rows (``M_s x − e = w_s``), N normal-bound rows, k pyramid rows per
-    contact (``cos(φ+m_j) f_s1 + sin(φ+m_j) f_s2 − μ_eff c_j f_n ≤ 0``).
+    contact (``cos(φ+m_j) f_s1 + sin(φ+m_j) f_s2 − μ_eff c_j f_n ≤ 0``). The objective is
+    ``½ xᵀ (diag(p) + C) x + qᵀ x``, where the 2×2 shear blocks C and q carry the cone curvature in SQP
+    steps and are zero otherwise. The setters only write values; :meth:`solve` pushes them to OSQP in
+    one ``update`` call.
     """
 
     def __init__(self, params: Params, k: int, settings: PyramidSettings, soft: bool) -> None:
@@ -275,10 +352,9 @@ class _PyramidQP:
         self._nx = nx
         self._m = 6 + n + k * n
 
-        # Column-major value layout per contact: fn column [6 wrench, 1 bound, k pyramid],
+        # A, column-major value layout per contact: fn column [6 wrench, 1 bound, k pyramid],
         # fs1 column [6 wrench, k pyramid], fs2 column [6 wrench, k pyramid]; then e columns [1 each].
         per_contact = 19 + 3 * k
-        self._per_contact = per_contact
         indptr = [0]
         indices: list[int] = []
         for i in range(n):
@@ -294,20 +370,42 @@ class _PyramidQP:
         self._Ax_blocks = self._Ax[: n * per_contact].reshape(n, per_contact)
         if soft:
             self._Ax[n * per_contact :] = -1.0
-        self._Ax_blocks[:, 6] = 1.0
-        A = sp.csc_matrix(
-            (self._Ax.copy(), np.asarray(indices), np.asarray(indptr)), shape=(self._m, nx + ne)
-        )
+        A = sp.csc_matrix((self._Ax.copy(), np.asarray(indices), np.asarray(indptr)), shape=(self._m, nx + ne))
 
+        # P, upper triangle, per contact: (fn, fn), (fs1, fs1), (fs1, fs2), (fs2, fs2); then e diagonal.
         weights = np.tile([params.alpha_n, params.alpha_s, params.alpha_s], n)
         self._p_diag = np.concatenate([2.0 * weights / np.max(weights), np.full(ne, settings.soft_wrench_weight)])
-        P = sp.diags(self._p_diag, format="csc")
+        p_indices: list[int] = []
+        p_indptr = [0]
+        for i in range(n):
+            for rows in ([3 * i], [3 * i + 1], [3 * i + 1, 3 * i + 2]):
+                p_indices.extend(rows)
+                p_indptr.append(len(p_indices))
+        for j in range(ne):
+            p_indices.append(nx + j)
+            p_indptr.append(len(p_indices))
+        self._Px_base = np.empty(len(p_indices))
+        base_blocks = self._Px_base[: 4 * n].reshape(n, 4)
+        base_blocks[:, 0] = self._p_diag[0:nx:3]
+        base_blocks[:, 1] = self._p_diag[1:nx:3]
+        base_blocks[:, 2] = 0.0
+        base_blocks[:, 3] = self._p_diag[2:nx:3]
+        self._Px_base[4 * n :] = self._p_diag[nx:]
+        self._Px = self._Px_base.copy()
+        placeholder = self._Px_base.copy()
+        placeholder[2 : 4 * n : 4] = 1e-3  # the off-diagonal entries must exist in the pattern
+        P = sp.csc_matrix((placeholder, np.asarray(p_indices), np.asarray(p_indptr)), shape=(nx + ne, nx + ne))
+        self._q = np.zeros(nx + ne)
+        self._p_curved = False  # P, q currently hold SQP curvature
+        self._p_dirty = True  # P, q differ from what OSQP holds
+        self._c_now = np.ones(k)
+
         self._l = np.concatenate([np.zeros(6), np.zeros(n), np.full(k * n, -np.inf)])
         self._u = np.concatenate([np.zeros(6), np.full(n, np.inf), np.zeros(k * n)])
         self._solver = osqp.OSQP()
         self._solver.setup(
             P,
-            np.zeros(nx + ne),
+            self._q.copy(),
             A,
             self._l.copy(),
             np.minimum(self._u, 1e30),
@@ -321,7 +419,6 @@ class _PyramidQP:
             check_termination=settings.check_termination,
         )
         self._force_scale = 1.0
-        self._c_fn = np.ones(k)
         self._M_s = np.zeros((6, nx))
         self._w_s = np.zeros(6)
 
@@ -349,17 +446,27 @@ class _PyramidQP:
         self._solver.warm_start(x=x_s)
 
     def active_set(self, x_s: FloatArray) -> ActiveSet:
-        """Guess the exact problem's active set from a pyramid solution (scaled)."""
-        n = self._n
-        X = x_s.reshape(n, 3)
+        """Guess the exact problem's active set from a pyramid solution (scaled).
+
+        Tolerances are relative to the loads, since a QP stopped early (or a badly conditioned one with
+        large internal forces) is only accurate relative to its own size.
+        """
+        X = x_s.reshape(self._n, 3)
         lo, hi = self.lo_s, self.hi_s
         fn = X[:, 0]
-        apex = (lo <= 0.0) & (fn <= _ACTIVE_TOL)
+        size = max(float(np.max(np.abs(fn))), 1e-12)
+        apex = (lo <= 0.0) & (fn <= _ACTIVE_TOL * size)
         z = self._facet_values(X)
-        cone = ~apex & (np.max(z, axis=1) >= -_ACTIVE_TOL)
-        lower = ~apex & (fn - lo <= _ACTIVE_TOL)
-        upper = ~apex & ~lower & (hi - fn <= _ACTIVE_TOL)
+        cone = ~apex & (np.max(z, axis=1) >= -_ACTIVE_TOL * self._params.mu_eff * np.abs(fn))
+        band = _ACTIVE_TOL * np.maximum(np.abs(fn), 1e-12)
+        lower = ~apex & (fn - lo <= band)
+        upper = ~apex & ~lower & (hi - fn <= band)
         return ActiveSet(cone, lower, upper, apex)
+
+    def cone_multipliers(self, y: FloatArray) -> FloatArray:
+        """Per-contact estimate of the exact cone's multiplier from the facet duals (N,)."""
+        facets = np.maximum(y[6 + self._n :].reshape(self._n, self._k), 0.0)
+        return facets @ self._c_now
 
     def _facet_values(self, X: FloatArray) -> FloatArray:
         k = self._k
@@ -371,7 +478,7 @@ class _PyramidQP:
         )
 
     def load(self, prob: Problem) -> None:
-        """Write this tick's wrench map, wrench and normal bounds (pyramids follow in set_pyramids)."""
+        """Write this tick's wrench map, wrench and normal bounds."""
         n = self._n
         k = self._k
         M_s = prob.M_scaled
@@ -390,17 +497,47 @@ class _PyramidQP:
         self._u[6 : 6 + n] = np.inf if prob.fn_max is None else prob.fn_max / fs
 
     def set_pyramids(self, phi: FloatArray, template: _Template) -> None:
-        """Orient contact i's polygon at angle ``phi[i]`` in its tangent plane and push to OSQP."""
+        """Orient contact i's polygon at angle ``phi[i]`` in its tangent plane."""
         k = self._k
         blocks = self._Ax_blocks
         angles = phi[:, None] + template.m[None, :]
         blocks[:, 7 : 7 + k] = -self._params.mu_eff * template.c
         blocks[:, 13 + k : 13 + 2 * k] = np.cos(angles)
         blocks[:, 19 + 2 * k : 19 + 3 * k] = np.sin(angles)
-        self._c_fn = template.c
-        self._solver.update(Ax=self._Ax, l=self._l, u=self._u)
+        self._c_now = template.c
+
+    def set_curvature(self, curvature: FloatArray | None, x_s: FloatArray | None = None) -> None:
+        """SQP objective around ``x_s``: add ``curvature`` (N, 3) = per-contact shear block entries
+        ``[c11, c12, c22]`` to P and ``q = −C x_s``; None restores the plain objective."""
+        if curvature is None:
+            if self._p_curved:
+                self._Px[:] = self._Px_base
+                self._q[:] = 0.0
+                self._p_curved = False
+                self._p_dirty = True
+            return
+        assert x_s is not None
+        n = self._n
+        blocks = self._Px[: 4 * n].reshape(n, 4)
+        base = self._Px_base[: 4 * n].reshape(n, 4)
+        blocks[:, 1] = base[:, 1] + curvature[:, 0]
+        blocks[:, 2] = curvature[:, 1]
+        blocks[:, 3] = base[:, 3] + curvature[:, 2]
+        X = x_s.reshape(n, 3)
+        q = self._q[: self._nx].reshape(n, 3)
+        q[:, 0] = 0.0
+        q[:, 1] = -(curvature[:, 0] * X[:, 1] + curvature[:, 1] * X[:, 2])
+        q[:, 2] = -(curvature[:, 1] * X[:, 1] + curvature[:, 2] * X[:, 2])
+        self._p_curved = True
+        self._p_dirty = True
 
     def solve(self) -> tuple[FloatArray | None, FloatArray | None, str, int]:
+        """Push the values to OSQP and solve; local forces in newtons, duals, status, iterations."""
+        if self._p_dirty:
+            self._solver.update(Px=self._Px, q=self._q, Ax=self._Ax, l=self._l, u=self._u)
+            self._p_dirty = False
+        else:
+            self._solver.update(Ax=self._Ax, l=self._l, u=self._u)
         result = self._solver.solve(raise_error=False)
         info = result.info
         status = _status(int(info.status_val))
@@ -480,6 +617,10 @@ def _shear_angles(x: FloatArray, fallback: FloatArray, force_scale: float) -> Fl
     X = x.reshape(-1, 3)
     shear = np.hypot(X[:, 1], X[:, 2])
     return np.where(shear > 1e-9 * force_scale, np.arctan2(X[:, 2], X[:, 1]), fallback)
+
+
+def _objective(p: FloatArray, x: FloatArray) -> float:
+    return 0.5 * float(np.sum(p * x * x))
 
 
 def _status(status_val: int) -> str:

@@ -33,7 +33,9 @@ class AllocationResult:
     objective: float
     """``α_s ‖f_s‖² + α_n ‖f_n‖²`` of the returned forces, N²."""
     status: str
-    """Short outcome: ``"optimal"``, ``"infeasible"``, ``"max_iter"``, ``"numerical_error"``, ``"invalid_input"``."""
+    """Short outcome: ``"optimal"``; ``"approximate"`` (feasible, inside the inscribed pyramids, optimality
+    not certified); ``"inaccurate"`` (solver claimed success, the post-check disagreed);
+    ``"infeasible"``; ``"max_iter"``; ``"numerical_error"``; ``"invalid_input"`` (non-finite data)."""
     violated: str | None
     """None when feasible, else ``"wrench"``, ``"friction_cone[i]"``, ``"normal_force_max[i]"`` or
     ``"normal_force_min[i]"``."""

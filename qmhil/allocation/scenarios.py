@@ -42,19 +42,25 @@ def random_grasp(
     n_contacts: int,
     mu_range: tuple[float, float] = (0.2, 1.2),
     fn_max_probability: float = 0.0,
+    kind: str | None = None,
 ) -> GraspProblem:
     """A random grasp of ``n_contacts`` contacts on a random object with a random load.
 
-    With probability ``fn_max_probability`` each contact gets a normal-force limit between 0.3 and 3
-    times the even share of the applied force.
+    ``kind`` is ``"sphere"`` (contacts anywhere on a sphere: some grasps cannot hold every load),
+    ``"box"``, ``"ring"`` (vehicles around a cylinder, the cooperative-transport layout) or None for a
+    random one of the three. With probability ``fn_max_probability`` each contact gets a normal-force
+    limit between 0.3 and 3 times the even share of the applied force.
     """
-    kind = rng.integers(3)
-    if kind == 0:
+    if kind is None:
+        kind = ("sphere", "box", "ring")[int(rng.integers(3))]
+    if kind == "sphere":
         points, normals, size = _sphere_contacts(rng, n_contacts)
-    elif kind == 1:
+    elif kind == "box":
         points, normals, size = _box_contacts(rng, n_contacts)
-    else:
+    elif kind == "ring":
         points, normals, size = _ring_contacts(rng, n_contacts)
+    else:
+        raise ValueError(f"unknown grasp kind {kind!r}")
     com = rng.normal(scale=0.15 * size, size=3)
     wrench = _random_wrench(rng, size)
     fn_max = None
@@ -71,11 +77,12 @@ def grasp_sequence(
     n_steps: int,
     rotation_step: float = 0.01,
     wrench_step: float = 0.01,
+    kind: str | None = "ring",
 ) -> list[GraspProblem]:
     """A slowly varying sequence, like successive control ticks: the grasp rotates about the CoM by a
     random ``rotation_step`` rad per step and the wrench takes a random-walk step of ``wrench_step``
-    times its size."""
-    base = random_grasp(rng, n_contacts)
+    times its size. ``kind`` as in :func:`random_grasp`."""
+    base = random_grasp(rng, n_contacts, kind=kind)
     problems = [base]
     scale = float(np.linalg.norm(base.wrench_W[0:3]))
     size = float(np.max(np.linalg.norm(base.contact_points_W - base.com_W, axis=1)))

@@ -72,6 +72,8 @@ class SocpAllocator:
             i = int(np.argmax(prob.fn_max < params.fn_min))
             return finalize(params, prob, None, "infeasible", 0, f"normal_force_max[{i}]")
 
+        if not np.any(prob.wrench) and params.fn_min == 0.0:
+            return finalize(params, prob, np.zeros(3 * params.n_contacts), "optimal", 0)
         x, status, iters, _ = _solve_socp(params, prob, soft=False)
         if status in ("optimal", "inaccurate"):
             return finalize(params, prob, x, status, iters)
@@ -145,6 +147,11 @@ def _solve_socp(
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.presolve_enable = False
+    settings.max_threads = 1  # tiny problems: a thread pool only costs (and keeps spinning afterwards)
+    # Tighter than the defaults (1e-8): this is the reference the production path is measured against.
+    settings.tol_gap_abs = 1e-10
+    settings.tol_gap_rel = 1e-10
+    settings.tol_feas = 1e-10
     try:
         solution = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
     except Exception:  # the solver's own failure is reported, never raised
