@@ -193,8 +193,8 @@ class BehaviorConfig:
     stiffness_N_per_m: tuple[float, float, float] = _chk((20.0, 20.0, 20.0), _all_pos, "positive numbers")
     damping_Ns_per_m: tuple[float, float, float] = _chk((8.0, 8.0, 8.0), _all_pos, "positive numbers")
     alpha: float = 0.0  # scaling of the measured external force (0 = transport)
-    rot_damping_Nms: float = _chk(0.2, _nonneg, "a non-negative number")
-    rot_stiffness_Nm: float = _chk(1.0, _nonneg, "a non-negative number")
+    rot_damping_Nms: float = _chk(0.02, _nonneg, "a non-negative number")
+    rot_stiffness_Nm: float = _chk(0.05, _nonneg, "a non-negative number")
     adapt: bool = True  # mass adaptation on (mode "adaptive")
     adapt_gain: float = _chk(2.0, _nonneg, "a non-negative number")
     adapt_lambda: float = _chk(2.0, _positive, "a positive number")
@@ -210,25 +210,25 @@ class AllocationConfig:
     alpha_n: float = _chk(0.2, _positive, "a positive number")
     slip_margin: float = _chk(0.3, _unit_interval, "a number in [0, 1)")
     pyramid_facets: int = _chk(8, lambda k: k >= 4, "an integer ≥ 4")
-    fn_min_N: float = _chk(0.5, _nonneg, "a non-negative number")
+    fn_min_N: float = _chk(1.0, _nonneg, "a non-negative number")
     fn_max_N: float = _chk(30.0, _positive, "a positive number")
 
 
 @dataclass(frozen=True)
 class AgentGains:
     k1_m_per_Ns: float = _chk(0.01, _positive, "a positive number")  # admittance P
-    k2_m_per_Ns2: float = _chk(0.02, _nonneg, "a non-negative number")  # admittance I
-    beta_per_s: float = _chk(8.0, _positive, "a positive number")
-    gamma_m_per_Ns2: float = _chk(0.5, _nonneg, "a non-negative number")
+    k2_m_per_Ns2: float = _chk(0.04, _nonneg, "a non-negative number")  # admittance I
+    beta_per_s: float = _chk(6.0, _positive, "a positive number")
+    gamma_m_per_Ns2: float = _chk(3.0, _nonneg, "a non-negative number")
     epsilon_per_s: float = _chk(0.5, _nonneg, "a non-negative number")
-    position_gain_per_s2: float = _chk(16.0, _nonneg, "a non-negative number")  # ours, on e_p
+    position_gain_per_s2: float = _chk(9.0, _nonneg, "a non-negative number")  # ours, on e_p
     omega_c_min_rad_s: float = _chk(1.0, _positive, "a positive number")
     omega_c_max_rad_s: float = _chk(10.0, _positive, "a positive number")
     posture_stiffness: float = _chk(4.0, _nonneg, "a non-negative number")
     posture_damping: float = _chk(4.0, _nonneg, "a non-negative number")
     max_tilt_rad: float = _chk(0.5, _positive, "a positive number")
     fdot_filter_hz: float = _chk(5.0, _positive, "a positive number")
-    tangent_hold_per_s: float = _chk(2.0, _nonneg, "a non-negative number")  # ours; 0 = pure admittance (12)
+    tangent_hold_per_s: float = _chk(0.5, _nonneg, "a non-negative number")  # ours; 0 = pure admittance (12)
 
 
 @dataclass(frozen=True)
