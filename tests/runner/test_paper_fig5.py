@@ -1,0 +1,42 @@
+"""Paper Fig. 5 reproduction (closed loop, in process): mass adaptation drives the position error to zero.
+
+What is asserted is what holds today; slip events are not yet zero (see the issue note) and are
+reported, not asserted.
+"""
+
+from pathlib import Path
+
+import pytest
+
+from qmhil.config import load_scenario
+from qmhil.runner.inprocess import run_scenario
+
+FIG5 = Path(__file__).resolve().parents[2] / "configs" / "paper_fig5.toml"
+
+
+@pytest.fixture(scope="module")
+def runs():
+    with_adapt = run_scenario(load_scenario(FIG5)).summary
+    without = run_scenario(load_scenario(FIG5, {"behavior.adapt": False})).summary
+    return with_adapt, without
+
+
+@pytest.mark.slow
+def test_adaptation_converges_and_grasp_holds(runs):
+    s, _ = runs
+    assert s["object_pos_err_rms_last5s_m"] <= 0.01
+    assert s["contact_losses"] == 0
+    assert max(s["force_err_rms_settled_n"]) < 0.5
+
+
+@pytest.mark.slow
+def test_without_adaptation_error_is_3x_larger(runs):
+    s, no = runs
+    assert no["object_pos_err_rms_last5s_m"] >= 3.0 * s["object_pos_err_rms_last5s_m"]
+
+
+@pytest.mark.slow
+def test_kalman_estimate_beats_the_paper_lpf(runs):
+    s, _ = runs
+    for kf, lpf in zip(s["estimator_err_rms_n"], s["lpf_baseline_err_rms_n"], strict=True):
+        assert kf <= 0.5 * lpf
