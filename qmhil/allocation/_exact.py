@@ -82,7 +82,7 @@ def solve_kkt(
     x0: FloatArray,
     active: ActiveSet,
     max_newton: int = 20,
-    max_changes: int = 6,
+    max_changes: int = 10,
     layouts: dict[bytes, _Layout] | None = None,
     lam0: FloatArray | None = None,
     factor0: object = None,
@@ -320,13 +320,12 @@ def _newton(
 
     x, c, s = forces(z)
     fill_jacobian(c, s)
-    J = M @ D
     px = p * x
     if lam0 is not None:
         lam = lam0.copy()
     else:
         # First-order multipliers: least squares on the reduced stationarity (M D)ᵀ λ = Dᵀ p x.
-        lam = _least_squares(J.T, D.T @ px) if nz else np.zeros(6)
+        lam = _least_squares((M @ D).T, D.T @ px) if nz else np.zeros(6)
     err = M @ x - w
     K = np.zeros((nz + 6, nz + 6))
     K_flat = K.reshape(-1)
@@ -360,7 +359,6 @@ def _newton(
                 err = M @ x - w
                 px = p * x
                 fill_jacobian(c, s)
-                J = M @ D
                 continue
         warm_phase = False
         chord_ref = math.inf  # after this Newton step, chord steps may take over
@@ -375,6 +373,7 @@ def _newton(
             cross = mu * (gs2[:nc] * c[:nc] - gs1[:nc] * s[:nc])
             K_flat[k_fn_th] = cross
             K_flat[k_th_fn] = cross
+        J = M @ D
         K[:nz, nz:] = -J.T
         K[nz:, :nz] = J
         grad_f = r + J.T @ lam
@@ -431,7 +430,6 @@ def _newton(
         px = p * x
         lam = lam_new if alpha == 1.0 else alpha * lam_new + (1.0 - alpha) * lam
         fill_jacobian(c, s)
-        J = M @ D
     return _NewtonOut(None, lam, max_newton, x)
 
 
@@ -458,7 +456,6 @@ def _correct_states(
     # Multipliers: G = ν (μ, −û) + κ_b e_n, with ν >= 0 and κ_b >= 0 at a lower bound, <= 0 at an upper.
     nu = -(G[:, 1] * u[:, 0] + G[:, 2] * u[:, 1])
     kappa_b = G[:, 0] - mu * nu
-    new = state.copy()
 
     on_cone = (state == CONE) | (state == CONE_LOWER) | (state == CONE_UPPER)
     # Stationarity in the full space (the reduced one says nothing about θ once f_n → 0): the shear
@@ -478,55 +475,65 @@ def _correct_states(
         state[unloaded] = APEX
         X[unloaded] = 0.0
         return True
-    # A cone contact pushed outside its cone (f_n < 0 along the ray) or off its bounds.
-    cone_neg = (state == CONE) & (fn < lo - _FEAS_TOL)
-    new[cone_neg & (lo <= 0.0)] = APEX
-    new[cone_neg & (lo > 0.0)] = CONE_LOWER
-    new[(state == CONE) & (fn > hi + _FEAS_TOL)] = CONE_UPPER
-    # Multiplier signs.
-    new[on_cone & (nu < -tol) & (state == CONE)] = INTERIOR
-    new[(state == CONE_LOWER) & (nu < -tol)] = LOWER
-    new[(state == CONE_UPPER) & (nu < -tol)] = UPPER
-    new[(state == CONE_LOWER) & (nu >= -tol) & (kappa_b < -tol)] = CONE
-    new[(state == CONE_UPPER) & (nu >= -tol) & (kappa_b > tol)] = CONE
-    new[(state == LOWER) & (G[:, 0] < -tol)] = INTERIOR
-    new[(state == UPPER) & (G[:, 0] > tol)] = INTERIOR
-    # Free shear leaving the cone.
-    new[((state == LOWER) | (state == UPPER)) & (shear > mu * fn + _FEAS_TOL)] = np.where(
-        state == LOWER, CONE_LOWER, CONE_UPPER
-    )[((state == LOWER) | (state == UPPER)) & (shear > mu * fn + _FEAS_TOL)]
-    # Interior contacts leaving the cone or the bounds.
-    interior = state == INTERIOR
-    outside = interior & (shear > mu * fn + _FEAS_TOL)
-    if np.any(outside):
-        idx = np.flatnonzero(outside)
-        projected = _project_cone(X[idx], mu)
-        vanishing = projected[:, 0] <= _FEAS_TOL
-        X[idx] = projected
-        new[idx[vanishing & (lo[idx] <= 0.0)]] = APEX
-        new[idx[vanishing & (lo[idx] > 0.0)]] = CONE_LOWER
-        new[idx[~vanishing]] = CONE
-    inside = interior & ~outside
-    new[inside & (fn < lo - _FEAS_TOL)] = LOWER
-    new[inside & (fn > hi + _FEAS_TOL)] = UPPER
+    # Candidate state changes, each with a score (how badly its condition is violated). Only the worst
+    # one is applied per round, as in a classical active-set method: changing many states at once on
+    # the evidence of one Newton point makes the iteration wander.
+    target = state.copy()
+    score = np.zeros(n)
+
+    def propose(mask: BoolArray, new_state: int | IntArray, violation: FloatArray) -> None:
+        take = mask & (violation > score)
+        target[take] = new_state if isinstance(new_state, int) else new_state[take]
+        score[take] = violation[take]
+
+    is_c = state == CONE
+    is_cl = state == CONE_LOWER
+    is_cu = state == CONE_UPPER
+    is_l = state == LOWER
+    is_u = state == UPPER
+    is_i = state == INTERIOR
+    below = lo - fn - _FEAS_TOL
+    above = fn - hi - _FEAS_TOL
+    outside = shear - mu * fn - _FEAS_TOL
+    propose(is_c, np.where(lo <= 0.0, APEX, CONE_LOWER), below)  # pushed through the apex
+    propose(is_c, CONE_UPPER, above)
+    propose(is_c, INTERIOR, -nu - tol)  # multiplier signs
+    propose(is_cl, LOWER, -nu - tol)
+    propose(is_cu, UPPER, -nu - tol)
+    propose(is_cl & (nu >= -tol), CONE, -kappa_b - tol)
+    propose(is_cu & (nu >= -tol), CONE, kappa_b - tol)
+    propose(is_l, INTERIOR, -G[:, 0] - tol)
+    propose(is_u, INTERIOR, G[:, 0] - tol)
+    propose(is_l, CONE_LOWER, outside)  # primal feasibility of what was left free
+    propose(is_u, CONE_UPPER, outside)
+    propose(is_i, CONE, outside)
+    propose(is_i, LOWER, below)
+    propose(is_i, UPPER, above)
     # Unloaded contacts: the gradient must lie in the dual cone {g_n >= μ ‖g_s‖}.
-    apex = state == APEX
-    bad_apex = apex & (G[:, 0] < mu * np.hypot(G[:, 1], G[:, 2]) - tol)
-    if np.any(bad_apex):
-        idx = np.flatnonzero(bad_apex)
-        seed = _project_cone(-G[idx] / p.reshape(n, 3)[idx], mu)
-        X[idx] = seed
-        on = np.hypot(seed[:, 1], seed[:, 2]) >= (1.0 - 1e-9) * mu * seed[:, 0]
-        new[idx] = np.where(on, CONE, INTERIOR)
-    # Seed values consistent with the new states.
-    X[new == APEX] = 0.0
-    clamp_lo = (new == LOWER) | (new == CONE_LOWER)
-    clamp_hi = (new == UPPER) | (new == CONE_UPPER)
-    X[clamp_lo, 0] = lo[clamp_lo]
-    X[clamp_hi, 0] = hi[clamp_hi]
-    changed = bool(np.any(new != state))
-    state[:] = new
-    return changed
+    propose(state == APEX, CONE, mu * np.hypot(G[:, 1], G[:, 2]) - G[:, 0] - tol)
+    i = int(np.argmax(score))
+    if score[i] <= 0.0:
+        return False
+    old, new_state = int(state[i]), int(target[i])
+    if old == APEX:
+        # Load it where the objective wants it: the cone projection of -g / p; interior if inside.
+        seed = _project_cone((-G[i] / p[3 * i : 3 * i + 3])[None, :], mu)[0]
+        X[i] = seed
+        on_cone = np.hypot(seed[1], seed[2]) >= (1.0 - 1e-9) * mu * seed[0]
+        new_state = CONE if on_cone else INTERIOR
+    elif old == INTERIOR and new_state == CONE:
+        projected = _project_cone(X[i : i + 1], mu)[0]
+        X[i] = projected
+        if projected[0] <= _FEAS_TOL:
+            new_state = APEX if lo[i] <= 0.0 else CONE_LOWER
+    if new_state == APEX:
+        X[i] = 0.0
+    elif new_state in (LOWER, CONE_LOWER):
+        X[i, 0] = lo[i]
+    elif new_state in (UPPER, CONE_UPPER):
+        X[i, 0] = hi[i]
+    state[i] = new_state
+    return True
 
 
 def _solve(K: FloatArray, rhs: FloatArray) -> FloatArray:

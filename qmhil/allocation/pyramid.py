@@ -32,6 +32,7 @@ assignments into preallocated arrays, and pushed with one ``update`` call.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,8 +64,9 @@ class PyramidSettings:
 
     reuse_active_set: bool = True
     """Try the previous tick's active set in the exact polish before solving the QP."""
-    max_refinements: int = 2
-    """Inscribed-QP re-solves on the best shear directions found when polish and SQP fail."""
+    max_refinements: int = 4
+    """Inscribed-QP re-solves on the best shear directions found when polish and SQP fail (each keeps the
+    last answer feasible, so the objective only improves)."""
     max_sqp: int = 4
     """SQP steps (one QP each) when the polish of a QP solution fails."""
     eps_abs: float = 1e-6
@@ -207,8 +209,12 @@ class PyramidAllocator:
                 iterations += iters
                 if x is None or status not in ("optimal", "inaccurate"):
                     break
-                if safe_x is None or _objective(self._p, x) < _objective(self._p, safe_x):
+                previous = math.inf if safe_x is None else _objective(self._p, safe_x)
+                current = _objective(self._p, x)
+                if current < previous:
                     safe_x = x
+                if previous - current <= 1e-4 * current:
+                    break  # the re-aligned pyramids no longer help
                 phi = _shear_angles(x, phi, prob.force_scale)
             if safe_x is not None:
                 result = finalize(params, prob, safe_x, "approximate", iterations)
