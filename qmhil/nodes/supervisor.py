@@ -134,10 +134,19 @@ class SupervisorLogic:
         forces = res.forces_W if res.feasible else st.last_forces_O_W
         R_d = quat_to_rot(ref.q_W_O)
         r_ref = self.grasp_O @ R_d.T
+        # anchor of the agents' tangential impedance: the reference pose, but never more than
+        # tangent_anchor_max_m from the measured object (an object blocked by the world must not be
+        # squeezed by springs pulling toward where it cannot go)
+        dp = ref.p_W - obj.p_W
+        dmax = self.sc.agent.tangent_anchor_max_m
+        ndp = float(np.linalg.norm(dp))
+        if ndp > dmax:
+            p_anchor, v_anchor = obj.p_W + dp * (dmax / ndp), obj.v_W
+        else:
+            p_anchor, v_anchor = ref.p_W, ref.v_W
         cmds = []
         for i in range(self.n):
             v_c = obj.v_W + cross3(obj.omega_W, r[i])
-            v_ref = ref.v_W + cross3(ref.omega_W, r_ref[i])
             cmds.append(VehicleCommand(-forces[i], pts[i], v_c, ref.a_W, float(self.yaw_d[i]), normals[i],
-                                       ref.p_W + r_ref[i], v_ref))
+                                       p_anchor + r_ref[i], v_anchor + cross3(ref.omega_W, r_ref[i])))
         return SupervisorState(bstate, forces), cmds, res, ref, wrench
