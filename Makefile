@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv run sitl test lint bench clean
+.PHONY: venv run sitl test lint bench figures clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -29,6 +29,14 @@ test: $(STAMP) lint
 bench: $(STAMP)
 	$(BIN)/qmhil bench allocation
 	$(BIN)/qmhil bench run
+	$(BIN)/qmhil bench log
+
+# Fig. 4/5 runs and their `qmhil log plot` PNGs (docs/figures/paper_fig{4,5}/*.png)
+figures: $(STAMP)
+	$(BIN)/qmhil run configs/paper_fig4.toml --out runs/paper_fig4 --quiet
+	$(BIN)/qmhil log plot runs/paper_fig4/run.mcap --out docs/figures/paper_fig4
+	$(BIN)/qmhil run configs/paper_fig5.toml --out runs/paper_fig5 --quiet
+	$(BIN)/qmhil log plot runs/paper_fig5/run.mcap --out docs/figures/paper_fig5
 
 clean:
 	rm -rf runs .pytest_cache .mypy_cache .ruff_cache

@@ -1,33 +1,59 @@
-"""MCAP writer for a run: one JSON channel per topic, each with a JSON Schema inferred from its first
-message, chunked and zstd-compressed. Log time is the writer's receive time (in ``qmhil run``: the
-simulated time); publish time is the message's own ``t_ns``.
+"""MCAP writer for a run, usable from any process (the in-process runner, a SITL recorder).
+
+One JSON channel per topic, each with an explicit JSON Schema: from a :class:`TopicSpec` registered with
+:meth:`McapRecorder.register`, from the ``schemas`` lookup (by default the project's topic registry,
+:func:`qmhil.recording.topics.schema_for`), or, for an unknown topic, inferred from its first message with
+every number nullable. Chunked, zstd-compressed; the current chunk is finished and the file flushed whenever
+``flush_period_ns`` of log time (default 1 s) has passed since the last flush, so a killed process leaves a
+file readable up to its last flush. Non-finite floats are written as ``null`` (JSON has no NaN).
+
+Log time is the writer's receive time (in ``qmhil run``: the simulated time, ns from the start of the run);
+publish time is the message's own ``t_ns``. Unless its spec says otherwise, a message gets ``t_ns`` as its
+first field.
 """
 
 from __future__ import annotations
 
 import json
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
+import numpy as np
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["McapRecorder", "json_schema_of"]
+__all__ = ["McapRecorder", "TopicSpec", "SchemaLookup", "json_schema_of", "sanitize", "encode"]
+
+FLUSH_PERIOD_NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """How a topic is recorded: its schema's name and JSON Schema, and whether ``t_ns`` is prepended."""
+
+    schema_name: str
+    schema: dict[str, Any]
+    stamp: bool = True  # prepend "t_ns" (publish time) to each payload; False for Foxglove's own schemas
+    metadata: Mapping[str, str] = field(default_factory=dict)
+
+
+SchemaLookup = Callable[[str], TopicSpec | None]
 
 
 def json_schema_of(value: Any) -> dict[str, Any]:
-    """A JSON Schema describing ``value``'s shape (objects, arrays, numbers, strings, booleans)."""
+    """A JSON Schema describing ``value``'s shape; numbers (and ``None``) are nullable numbers."""
     if isinstance(value, bool):
         return {"type": "boolean"}
     if isinstance(value, int):
         return {"type": "integer"}
-    if isinstance(value, float):
-        return {"type": "number"}
+    if isinstance(value, float) or value is None:
+        return {"type": ["number", "null"]}
     if isinstance(value, str):
         return {"type": "string"}
-    if value is None:
-        return {"type": "null"}
     if isinstance(value, list | tuple):
         items = json_schema_of(value[0]) if value else {}
         return {"type": "array", "items": items}
@@ -36,46 +62,138 @@ def json_schema_of(value: Any) -> dict[str, Any]:
     raise TypeError(f"cannot describe {type(value).__name__} in JSON Schema")
 
 
-class McapRecorder:
-    """``with McapRecorder(path, metadata) as rec: rec.write(topic, t_ns, fields)``."""
+def sanitize(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by ``None`` and numpy values made plain."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: sanitize(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [sanitize(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return sanitize(value.tolist())
+    if isinstance(value, np.generic):
+        return sanitize(value.item())
+    return value
 
-    def __init__(self, path: str | Path, metadata: dict[str, dict[str, str]] | None = None,
-                 chunk_size: int = 256 * 1024) -> None:
+
+def encode(payload: Mapping[str, Any]) -> bytes:
+    """Compact JSON; non-finite floats become ``null``."""
+    try:
+        return json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_plain).encode()
+    except ValueError:  # NaN or ±inf somewhere
+        return json.dumps(sanitize(payload), separators=(",", ":"), allow_nan=False).encode()
+
+
+class McapRecorder:
+    """``with McapRecorder(path, metadata) as rec: rec.write(topic, t_ns, fields)``.
+
+    ``metadata`` maps record names to string key/value maps (MCAP metadata records); ``schemas`` maps a
+    topic (without the leading ``/``) to its :class:`TopicSpec` or ``None`` (then the schema is inferred).
+    """
+
+    def __init__(self, path: str | Path, metadata: Mapping[str, Mapping[str, Any]] | None = None, *,
+                 schemas: SchemaLookup | None = None, chunk_size: int = 1024 * 1024,
+                 flush_period_ns: int = FLUSH_PERIOD_NS, compression: str = "zstd") -> None:
         self.path = Path(path)
-        self._metadata = metadata or {}
+        self._metadata = dict(metadata or {})
+        if schemas is None:
+            from qmhil.recording.topics import schema_for
+
+            schemas = schema_for
+        self._lookup = schemas
         self._chunk_size = chunk_size
+        self._flush_period_ns = flush_period_ns
+        self._compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                             "none": CompressionType.NONE}[compression]
         self._f: BinaryIO | None = None
         self._w: Writer | None = None
-        self._channels: dict[str, int] = {}
+        self._specs: dict[str, TopicSpec] = {}
+        self._channels: dict[str, tuple[int, bool]] = {}
+        self._schema_ids: dict[tuple[str, str], int] = {}
         self._seq: dict[str, int] = {}
+        self._last_flush_ns: int | None = None
+        self.messages_written = 0
 
-    def __enter__(self) -> McapRecorder:
+    # ------------------------------------------------------------------------------------- lifecycle
+    def open(self) -> McapRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in __exit__
-        self._w = Writer(self._f, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+        self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._w = Writer(self._f, chunk_size=self._chunk_size, compression=self._compression)
         self._w.start(profile="", library="qmhil")
         for name, data in self._metadata.items():
-            self._w.add_metadata(name, data)
+            self._w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._w.flush()  # header and metadata reach the file before the first message
         return self
 
-    def write(self, topic: str, t_ns: int, fields: dict[str, Any], log_time_ns: int | None = None) -> None:
-        assert self._w is not None, "use McapRecorder in a with block"
-        cid = self._channels.get(topic)
-        if cid is None:
-            schema = json_schema_of({"t_ns": t_ns, **fields})
-            sid = self._w.register_schema(name=f"qmhil.{topic.replace('/', '.')}", encoding=SchemaEncoding.JSONSchema,
-                                          data=json.dumps(schema).encode())
-            cid = self._w.register_channel(topic=f"/{topic}", message_encoding=MessageEncoding.JSON, schema_id=sid)
-            self._channels[topic] = cid
-            self._seq[topic] = 0
-        seq = self._seq[topic]
-        self._seq[topic] = seq + 1
-        data = json.dumps({"t_ns": t_ns, **fields}, separators=(",", ":")).encode()
-        self._w.add_message(cid, log_time=t_ns if log_time_ns is None else log_time_ns, publish_time=t_ns,
-                            sequence=seq, data=data)
-
-    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:
+    def close(self) -> None:
+        """Write the summary and footer (the file is then "closed cleanly") and close it."""
         if self._w is not None:
             self._w.finish()
+            self._w = None
         if self._f is not None:
             self._f.close()
+            self._f = None
+
+    def __enter__(self) -> McapRecorder:
+        return self.open()
+
+    def __exit__(self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------- writing
+    def register(self, topic: str, spec: TopicSpec) -> None:
+        """Fix ``topic``'s schema before its first message (overrides the lookup)."""
+        if topic in self._channels:
+            raise ValueError(f"topic {topic!r} already has a channel")
+        self._specs[topic] = spec
+
+    def write(self, topic: str, t_ns: int, fields: Mapping[str, Any], log_time_ns: int | None = None) -> None:
+        """Record one message on ``/topic``; ``t_ns`` is its publish time, ``log_time_ns`` its receive time."""
+        w = self._w
+        assert w is not None, "use McapRecorder in a with block (or call open())"
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._channel(w, topic, t_ns, fields)
+        cid, stamp = ch
+        seq = self._seq[topic]
+        self._seq[topic] = seq + 1
+        data = encode({"t_ns": t_ns, **fields} if stamp else fields)
+        log_ns = t_ns if log_time_ns is None else log_time_ns
+        w.add_message(cid, log_time=log_ns, publish_time=t_ns, sequence=seq, data=data)
+        self.messages_written += 1
+        if self._last_flush_ns is None:
+            self._last_flush_ns = log_ns
+        elif log_ns - self._last_flush_ns >= self._flush_period_ns:
+            w.flush()
+            self._last_flush_ns = log_ns
+
+    def flush(self) -> None:
+        """Finish the current chunk and flush the file now."""
+        if self._w is not None:
+            self._w.flush()
+
+    def _channel(self, w: Writer, topic: str, t_ns: int, fields: Mapping[str, Any]) -> tuple[int, bool]:
+        spec = self._specs.get(topic) or self._lookup(topic)
+        if spec is None:
+            spec = TopicSpec(f"qmhil.{topic.strip('/').replace('/', '.')}",
+                             json_schema_of(sanitize({"t_ns": t_ns, **fields})) | {"title": topic})
+        key = (spec.schema_name, json.dumps(spec.schema, sort_keys=True))
+        sid = self._schema_ids.get(key)
+        if sid is None:
+            sid = w.register_schema(name=spec.schema_name, encoding=SchemaEncoding.JSONSchema,
+                                    data=json.dumps(spec.schema, separators=(",", ":")).encode())
+            self._schema_ids[key] = sid
+        cid = w.register_channel(topic=f"/{topic.lstrip('/')}", message_encoding=MessageEncoding.JSON,
+                                 schema_id=sid, metadata=dict(spec.metadata))
+        self._channels[topic] = (cid, spec.stamp)
+        self._seq[topic] = 0
+        return cid, spec.stamp
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"{type(x).__name__} is not JSON serialisable")

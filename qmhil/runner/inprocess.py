@@ -7,7 +7,6 @@ and seed.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from qmhil.nodes.agent import AgentLogic, AgentState
 from qmhil.nodes.autopilot import autopilot_params, hover_trim_torque_B
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic, VehicleCommand
 from qmhil.plant import Plant, PlantState, VehicleSensors
+from qmhil.recording.topics import RunTopics
 from qmhil.runner.metrics import MetricsAccumulator
 
 __all__ = ["RunResult", "run_scenario"]
@@ -43,7 +43,11 @@ def _telemetry(s: VehicleSensors) -> Telemetry:
 
 def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Callable[[float], None] | None = None,
                  sink: Sink | None = None) -> RunResult:
-    """Run ``sc`` to its end (or ``duration_s``). ``sink(topic, t_ns, fields)`` receives the time series."""
+    """Run ``sc`` to its end (or ``duration_s``). ``sink(topic, t_ns, fields)`` receives the time series.
+
+    Every message goes through one :class:`~qmhil.recording.topics.RunTopics` path to both the sink and the
+    metrics, so the summary can be recomputed from the recording.
+    """
     rng = np.random.default_rng(sc.random_seed)
     duration = sc.duration_s if duration_s is None else duration_s
     plant = Plant(sc)
@@ -77,7 +81,8 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
         "agent": round(1e9 / sc.rates.agent_hz),
         "autopilot": round(1e9 / sc.rates.autopilot_hz),
     }
-    metrics = MetricsAccumulator(sc)
+    metrics = MetricsAccumulator(n)
+    topics = RunTopics(plant, sink, metrics)
     steps = int(round(duration * 1e9 / dt_ns))
     wall0 = time.perf_counter()
     last_progress = 0
@@ -94,30 +99,14 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
             t0 = time.perf_counter_ns()
             sup_state, commands, alloc, ref, wrench = sup.step(sup_state, t_ns * 1e-9, obj)
             solve_us = (time.perf_counter_ns() - t0) * 1e-3
-            metrics.on_supervisor(t_ns, ps, ref, alloc, solve_us, sup_state)
-            if sink is not None:
-                sink("supervisor/allocation", t_ns, {
-                    "feasible": bool(alloc.feasible), "residual": float(alloc.residual),
-                    "solve_us": solve_us, "wrench": wrench.tolist(), "m_hat": sup_state.behavior.m_hat,
-                    "forces": alloc.forces_W.tolist(),
-                })
-                sink("object/reference", t_ns, {"p_W": ref.p_W.tolist(), "v_W": ref.v_W.tolist()})
+            topics.supervisor(t_ns, ps, ref, alloc, wrench, solve_us, sup_state.behavior.m_hat)
         if due_ag:
+            topics.contacts(t_ns, ps)
             for i in range(n):
                 ag_states[i], out = agents[i].step(ag_states[i], _telemetry(sensors[i]), sensors[i].ft_S, commands[i])
                 setpoints[i] = (out.q_d_WB, out.thrust_norm)
                 torque[i, : m_arm[i]] = out.joint_torque_Nm
-                metrics.on_agent(t_ns, i, ps, commands[i], out)
-                if sink is not None:
-                    sink(f"vehicle/{i}/status", t_ns, {
-                        "f_hat_W": out.f_hat_W.tolist(), "f_lpf_W": out.f_lpf_W.tolist(),
-                        "f_d_W": commands[i].f_e_d_W.tolist(), "f_true_W": ps.contacts[i].f_e_W.tolist(),
-                        "q_d": out.q_d_WB.tolist(), "thrust_norm": out.thrust_norm,
-                        "sigma": out.ctrl.sigma, "omega_c": out.ctrl.omega_c,
-                        "joint_torque": out.joint_torque_Nm.tolist(),
-                        "acc_lpf_W": out.ctrl.acc_lpf_W.tolist(), "feedback_W": out.ctrl.feedback_W.tolist(),
-                        "zeta_W": out.ctrl.zeta_W.tolist(), "e_p_W": (out.ctrl.p_e_W - out.ctrl.p_e_d_W).tolist(),
-                    })
+                topics.agent(t_ns, i, commands[i], out)
         if due_ap:
             for i in range(n):
                 q_sp, thr = setpoints[i]
@@ -125,24 +114,11 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
                                                    periods["autopilot"] * 1e-9, q_sp=q_sp)
                 motor[i] = ao.motor_commands_u
         ps = plant.step(ps, motor, torque)
-        metrics.on_plant(ps)
-        if sink is not None and k % 10 == 0:
-            sink("plant/truth", ps.t_ns, _truth(plant, ps))
+        topics.plant(k, ps)
         if progress is not None and k - last_progress >= 500:
             last_progress = k
             progress(ps.t_ns * 1e-9)
     wall = time.perf_counter() - wall0
-    summary = metrics.summary(duration_s=steps * dt_ns * 1e-9, wall_s=wall)
+    topics.end(ps.t_ns, duration_s=steps * dt_ns * 1e-9, wall_s=wall, steps=steps)
+    summary = metrics.summary()
     return RunResult(summary, ps)
-
-
-def _truth(plant: Plant, ps: PlantState) -> dict[str, Any]:
-    o = ps.object
-    return {
-        "object": {"p_W": o.p_W.tolist(), "v_W": o.v_W.tolist(), "q_WO": o.q_WO.tolist(), "mass_kg": o.mass_kg},
-        "vehicles": [{"q": v.q.tolist(), "v": v.v.tolist(), "rotor_thrust_N": v.rotor_thrust_N.tolist()}
-                     for v in ps.vehicles],
-        "contacts": [dataclasses.asdict(c) | {"anchor_O": c.anchor_O.tolist(), "f_e_W": c.f_e_W.tolist()}
-                     for c in ps.contacts],
-        "slip_events": ps.slip_events, "contact_losses": ps.contact_losses,
-    }

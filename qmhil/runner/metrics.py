@@ -1,87 +1,105 @@
-"""Run metrics (the fields of ``summary.json``), accumulated from ground truth and node outputs."""
+"""Run metrics (the fields of ``summary.json``), accumulated from the recorded messages alone.
+
+:class:`MetricsAccumulator` reads nothing but the payload dicts of the run's topics, in emission order: the
+in-process runner feeds it the same dicts it records (see :mod:`qmhil.recording.topics`), and
+``qmhil log summary`` feeds it the messages read back from the MCAP file, so both give the same summary.
+Topics used (without the leading ``/``), each at the sampling its metric needs:
+
+* ``truth/object`` and ``object/reference`` at the supervisor tick: object position error;
+* ``supervisor/allocation``: solve time (µs), feasibility, mass estimate;
+* ``truth/contacts`` and ``vehicle/<i>/status`` at the agent tick: true, desired, estimated contact force;
+* ``truth/tick`` at every plant tick: grasp engaged flags, smallest friction margin, environment contact,
+  slip and contact-loss counters; its last ``t_ns`` is the run's duration;
+* ``run/end``: the wall time of the run (for the real-time factor), absent in a killed run's recording.
+
+``None`` in a numeric field (how the recorder writes NaN) counts as NaN; a summary value that is not finite
+is reported as ``None`` so ``summary.json`` stays valid JSON.
+"""
 
 from __future__ import annotations
 
 import math
+from array import array
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from qmhil.config import Scenario
-
-__all__ = ["MetricsAccumulator", "SETTLE_S"]
+__all__ = ["MetricsAccumulator", "SETTLE_S", "TOPICS"]
 
 SETTLE_S = 1.0  # force errors are "settled" this long after the start and after each new contact
 
+TOPICS = ("truth/tick", "truth/object", "truth/contacts", "object/reference", "supervisor/allocation",
+          "vehicle/*/status", "run/end")
+
 
 class MetricsAccumulator:
-    def __init__(self, sc: Scenario) -> None:
-        self.n = len(sc.vehicles)
-        self.t_pos: list[float] = []
-        self.pos_err: list[float] = []
-        self.f_err: list[list[tuple[float, float]]] = [[] for _ in range(self.n)]
-        self.est_err: list[list[float]] = [[] for _ in range(self.n)]
-        self.lpf_err: list[list[float]] = [[] for _ in range(self.n)]
-        self.solve_us: list[float] = []
+    """``on_message(topic, t_ns, payload)`` for each message in order, then :meth:`summary`."""
+
+    def __init__(self, n_vehicles: int = 0) -> None:
+        self.n = 0
+        self.t_pos = array("d")
+        self.pos_err = array("d")
+        self.f_t: list[array[float]] = []
+        self.f_err: list[array[float]] = []
+        self.est_err: list[array[float]] = []
+        self.lpf_err: list[array[float]] = []
+        self.solve_us = array("d")
         self.infeasible = 0
         self.min_margin = math.inf
         self.new_contact_t: list[float] = []
-        self._engaged = [True] * self.n
-        self._env = False
-        self.m_hat: list[float] = []
+        self.m_hat: list[float | None] = []
         self.slip_events = 0
         self.contact_losses = 0
-        self.max_tilt = 0.0
+        self.last_tick_ns: int | None = None
+        self.wall_s: float | None = None
+        self._engaged: list[bool] = []
+        self._env = False
+        self._p_obj: tuple[int, np.ndarray] | None = None
+        self._f_true: tuple[int, np.ndarray] | None = None
+        self.ensure_vehicles(n_vehicles)
 
-    def on_supervisor(self, t_ns: int, ps: Any, ref: Any, alloc: Any, solve_us: float, sup_state: Any) -> None:
-        t = t_ns * 1e-9
-        self.t_pos.append(t)
-        self.pos_err.append(float(np.linalg.norm(ps.object.p_W - ref.p_W)))
-        self.solve_us.append(solve_us)
-        if not alloc.feasible:
-            self.infeasible += 1
-        self.m_hat.append(float(sup_state.behavior.m_hat))
+    def on_message(self, topic: str, t_ns: int, p: Mapping[str, Any]) -> None:
+        topic = topic.lstrip("/")
+        if topic == "truth/tick":
+            self._on_tick(t_ns, p)
+        elif topic.startswith("vehicle/") and topic.endswith("/status"):
+            self._on_status(t_ns, int(topic.split("/")[1]), p)
+        elif topic == "truth/contacts":
+            self._f_true = (t_ns, _arr(p["f_e_W"]))
+        elif topic == "truth/object":
+            self._p_obj = (t_ns, _arr(p["p_W"]))
+        elif topic == "object/reference":
+            if self._p_obj is not None:
+                self.t_pos.append(t_ns * 1e-9)
+                self.pos_err.append(float(np.linalg.norm(self._p_obj[1] - _arr(p["p_W"]))))
+        elif topic == "supervisor/allocation":
+            self.solve_us.append(_num(p.get("solve_us")))
+            if not p["feasible"]:
+                self.infeasible += 1
+            self.m_hat.append(p.get("m_hat"))
+        elif topic == "run/end":
+            self.wall_s = p.get("wall_s")
 
-    def on_agent(self, t_ns: int, i: int, ps: Any, cmd: Any, out: Any) -> None:
-        t = t_ns * 1e-9
-        f_true = ps.contacts[i].f_e_W
-        self.f_err[i].append((t, float(np.linalg.norm(f_true - cmd.f_e_d_W))))
-        self.est_err[i].append(float(np.linalg.norm(out.f_hat_W - f_true)))
-        self.lpf_err[i].append(float(np.linalg.norm(out.f_lpf_W - f_true)))
-
-    def on_plant(self, ps: Any) -> None:
-        t = ps.t_ns * 1e-9
-        for i, c in enumerate(ps.contacts):
-            if c.engaged:
-                self.min_margin = min(self.min_margin, c.margin_N)
-            if c.engaged and not self._engaged[i]:
-                self.new_contact_t.append(t)
-            self._engaged[i] = c.engaged
-        if ps.env_in_contact and not self._env:
-            self.new_contact_t.append(t)
-        self._env = ps.env_in_contact
-        self.slip_events = ps.slip_events
-        self.contact_losses = ps.contact_losses
-
-    def summary(self, duration_s: float, wall_s: float) -> dict[str, Any]:
-        e = np.asarray(self.pos_err)
-        t = np.asarray(self.t_pos)
+    def summary(self) -> dict[str, Any]:
+        duration_s = (self.last_tick_ns or 0) * 1e-9
+        e, t = _np(self.pos_err), _np(self.t_pos)
         last5 = e[t >= t[-1] - 5.0] if len(t) else e
         f_rms, f_rms_settled, est_rms, lpf_rms = [], [], [], []
         for i in range(self.n):
-            arr = np.asarray(self.f_err[i])
-            tt, ee = arr[:, 0], arr[:, 1]
+            tt, ee = _np(self.f_t[i]), _np(self.f_err[i])
             mask = tt >= SETTLE_S
             for tc in self.new_contact_t:
                 mask &= ~((tt >= tc) & (tt < tc + SETTLE_S))
             f_rms.append(_rms(ee))
             f_rms_settled.append(_rms(ee[mask]))
-            est_rms.append(_rms(np.asarray(self.est_err[i])))
-            lpf_rms.append(_rms(np.asarray(self.lpf_err[i])))
-        solve = np.asarray(self.solve_us)
-        return {
+            est_rms.append(_rms(_np(self.est_err[i])))
+            lpf_rms.append(_rms(_np(self.lpf_err[i])))
+        solve = _np(self.solve_us)
+        wall = self.wall_s
+        out = {
             "duration_s": round(duration_s, 9),
-            "realtime_factor": round(duration_s / wall_s, 3) if wall_s > 0 else None,
+            "realtime_factor": round(duration_s / wall, 3) if wall is not None and wall > 0 else None,
             "object_pos_err_rms_m": _rms(e),
             "object_pos_err_rms_last5s_m": _rms(last5),
             "object_pos_err_max_m": float(e.max()) if len(e) else 0.0,
@@ -98,7 +116,68 @@ class MetricsAccumulator:
             "new_contacts_s": [round(x, 6) for x in self.new_contact_t],
             "final_mass_estimate_kg": self.m_hat[-1] if self.m_hat else None,
         }
+        return {k: _finite_or_none(v) for k, v in out.items()}
+
+    # ------------------------------------------------------------------------------------- per topic
+    def ensure_vehicles(self, n: int) -> None:
+        """Per-vehicle series for vehicles ``0..n-1`` (a replay may learn the team size from the messages)."""
+        while self.n < n:
+            for series in (self.f_t, self.f_err, self.est_err, self.lpf_err):
+                series.append(array("d"))
+            self._engaged.append(True)  # every grasp starts engaged
+            self.n += 1
+
+    def _on_tick(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        t = t_ns * 1e-9
+        engaged = p["engaged"]
+        self.ensure_vehicles(len(engaged))
+        for i, eng in enumerate(engaged):
+            if eng and not self._engaged[i]:
+                self.new_contact_t.append(t)
+            self._engaged[i] = bool(eng)
+        m = p.get("margin_min_N")
+        if m is not None and math.isfinite(m):
+            self.min_margin = min(self.min_margin, float(m))
+        env = bool(p["env_contact"])
+        if env and not self._env:
+            self.new_contact_t.append(t)
+        self._env = env
+        self.slip_events = int(p["slip_events"])
+        self.contact_losses = int(p["contact_losses"])
+        self.last_tick_ns = t_ns
+
+    def _on_status(self, t_ns: int, i: int, p: Mapping[str, Any]) -> None:
+        if self._f_true is None:
+            return
+        self.ensure_vehicles(i + 1)
+        f_true = self._f_true[1][i]
+        self.f_t[i].append(t_ns * 1e-9)
+        self.f_err[i].append(float(np.linalg.norm(f_true - _arr(p["f_d_W"]))))
+        self.est_err[i].append(float(np.linalg.norm(_arr(p["f_hat_W"]) - f_true)))
+        self.lpf_err[i].append(float(np.linalg.norm(_arr(p["f_lpf_W"]) - f_true)))
+
+
+# ---------------------------------------------------------------------------------------------- private
+def _arr(x: Any) -> np.ndarray:
+    """A float array from (nested) lists; ``None`` becomes NaN."""
+    return np.asarray(x, dtype=np.float64)
+
+
+def _num(x: Any) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _np(a: array[float]) -> np.ndarray:
+    return np.frombuffer(a, dtype=np.float64) if len(a) else np.zeros(0)
 
 
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
+
+
+def _finite_or_none(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, list):
+        return [_finite_or_none(x) for x in v]
+    return v

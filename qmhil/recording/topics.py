@@ -1,0 +1,198 @@
+"""The in-process runner's topics: one JSON Schema per topic, the payload built beside it, and
+:class:`RunTopics`, the single path by which the runner emits a message to both the recording and the
+:class:`~qmhil.runner.metrics.MetricsAccumulator` (so ``qmhil log summary`` can recompute ``summary.json``).
+
+Topics (without the leading ``/``; every payload gets ``t_ns``, its publish time, as first field):
+
+================================  ==============  =============================================================
+topic                             rate            content
+================================  ==============  =============================================================
+``supervisor/allocation``         supervisor      allocator output, solve time (µs), object wrench, mass estimate
+``object/reference``              supervisor      object reference position and velocity (NED, m, m/s)
+``vehicle/<i>/status``            agent           agent output: force estimates, desired force, setpoints
+``truth/object``                  supervisor      true object pose at the supervisor tick
+``truth/contacts``                agent           true contact force on each end-effector at the agent tick
+``truth/tick``                    plant           grasp engaged flags, min friction margin, env contact, counters
+``plant/truth``                   plant / 10      full ground truth (vehicle configurations, contacts, object)
+``tf``                            20 Hz           ``foxglove.FrameTransform`` per frame (object, bases, EEs)
+``scene``                         20 Hz           ``foxglove.SceneUpdate``: object, bases, rotors, links, world
+``run/end``                       once            simulated duration, wall time, plant steps
+================================  ==============  =============================================================
+
+All vectors are in the world frame (NED), forces in N, quaternions (w, x, y, z) unless the topic is a Foxglove
+one (x, y, z, w).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+from qmhil.recording.foxglove import FRAME_TRANSFORM_SCHEMA, SCENE_UPDATE_SCHEMA, TeamScene
+from qmhil.recording.jsonschema import BOOL, INT, NUM, arr, obj, vec, vecs
+from qmhil.recording.writer import TopicSpec
+
+__all__ = ["SPECS", "RunTopics", "schema_for", "plant_truth"]
+
+Sink = Callable[[str, int, dict[str, Any]], None]
+
+SCENE_HZ = 20.0
+TRUTH_DECIMATION = 10  # plant/truth every 10th plant tick
+
+_T = {"t_ns": INT | {"description": "publish time, ns since the start of the run"}}
+
+
+def _stamped(title: str, props: dict[str, dict[str, Any]], desc: str = "") -> dict[str, Any]:
+    return obj(_T | props, title=title, desc=desc)
+
+
+_NUMS = arr(NUM)
+_CONTACT = obj({
+    "anchor_O": vec(3, "undeformed contact point on the object, object frame, m"),
+    "engaged": BOOL, "slipping": BOOL,
+    "f_e_W": vec(3, "force of the object on the end-effector, N"),
+    "f_n_N": NUM, "f_t_N": NUM, "margin_N": NUM | {"description": "μ f_n − |f_t|, N"},
+})
+
+SPECS: dict[str, TopicSpec] = {
+    "supervisor/allocation": TopicSpec("qmhil.supervisor.Allocation", _stamped("qmhil.supervisor.Allocation", {
+        "feasible": BOOL, "residual": NUM, "solve_us": NUM | {"description": "allocation solve time, µs"},
+        "wrench": _NUMS | {"description": "desired object wrench"},
+        "m_hat": NUM | {"description": "object mass estimate, kg"},
+        "forces": vecs(3, "allocated contact force on the object per vehicle, N"),
+    })),
+    "object/reference": TopicSpec("qmhil.supervisor.ObjectReference", _stamped("qmhil.supervisor.ObjectReference", {
+        "p_W": vec(3, "m"), "v_W": vec(3, "m/s"),
+    })),
+    "vehicle/status": TopicSpec("qmhil.agent.Status", _stamped("qmhil.agent.Status", {
+        "f_hat_W": vec(3, "estimated contact force (Kalman), N"),
+        "f_lpf_W": vec(3, "estimated contact force (LPF baseline), N"),
+        "f_d_W": vec(3, "desired contact force (from the allocation), N"),
+        "q_d": vec(4, "attitude setpoint (w, x, y, z)"), "thrust_norm": NUM | {"description": "0..1"},
+        "sigma": NUM, "omega_c": NUM, "joint_torque": _NUMS, "acc_lpf_W": vec(3), "feedback_W": vec(3),
+        "zeta_W": _NUMS, "e_p_W": vec(3, "end-effector position error, m"),
+    })),
+    "truth/object": TopicSpec("qmhil.truth.Object", _stamped("qmhil.truth.Object", {
+        "p_W": vec(3, "m"), "v_W": vec(3, "m/s"), "q_WO": vec(4, "(w, x, y, z)"),
+    }, "true object state at the supervisor tick")),
+    "truth/contacts": TopicSpec("qmhil.truth.Contacts", _stamped("qmhil.truth.Contacts", {
+        "f_e_W": vecs(3, "force of the object on each end-effector, N"),
+    }, "true contact forces at the agent tick")),
+    "truth/tick": TopicSpec("qmhil.truth.Tick", _stamped("qmhil.truth.Tick", {
+        "engaged": arr(BOOL), "margin_min_N": NUM | {"description": "smallest μ f_n − |f_t| over engaged grasps"},
+        "env_contact": BOOL, "slip_events": INT, "contact_losses": INT,
+    }, "what the metrics need at every plant tick")),
+    "plant/truth": TopicSpec("qmhil.truth.Plant", _stamped("qmhil.truth.Plant", {
+        "object": obj({"p_W": vec(3), "v_W": vec(3), "q_WO": vec(4), "mass_kg": NUM}),
+        "vehicles": arr(obj({"q": _NUMS | {"description": "[p_WB; yaw, pitch, roll; θ]"}, "v": _NUMS,
+                             "rotor_thrust_N": vec(4)})),
+        "contacts": arr(_CONTACT), "slip_events": INT, "contact_losses": INT,
+    }, "full ground truth, decimated")),
+    "run/end": TopicSpec("qmhil.run.End", _stamped("qmhil.run.End", {
+        "duration_s": NUM, "wall_s": NUM, "steps": INT,
+    })),
+    "tf": TopicSpec("foxglove.FrameTransform", FRAME_TRANSFORM_SCHEMA, stamp=False),
+    "scene": TopicSpec("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA, stamp=False),
+}
+
+
+def schema_for(topic: str) -> TopicSpec | None:
+    """The spec of a runner topic (``vehicle/3/status`` → the ``vehicle/status`` spec), or ``None``."""
+    topic = topic.strip("/")
+    parts = topic.split("/")
+    if len(parts) == 3 and parts[0] == "vehicle" and parts[1].isdigit():
+        spec = SPECS.get(f"vehicle/{parts[2]}")
+        if spec is not None:
+            return dataclasses.replace(spec, metadata={"vehicle": parts[1]})
+        return None
+    return SPECS.get(topic)
+
+
+def plant_truth(ps: Any) -> dict[str, Any]:
+    """The ``plant/truth`` payload of a :class:`~qmhil.plant.PlantState`."""
+    o = ps.object
+    return {
+        "object": {"p_W": o.p_W.tolist(), "v_W": o.v_W.tolist(), "q_WO": o.q_WO.tolist(), "mass_kg": o.mass_kg},
+        "vehicles": [{"q": v.q.tolist(), "v": v.v.tolist(), "rotor_thrust_N": v.rotor_thrust_N.tolist()}
+                     for v in ps.vehicles],
+        "contacts": [{"anchor_O": c.anchor_O.tolist(), "engaged": bool(c.engaged), "slipping": bool(c.slipping),
+                      "f_e_W": c.f_e_W.tolist(), "f_n_N": float(c.f_n_N), "f_t_N": float(c.f_t_N),
+                      "margin_N": float(c.margin_N)} for c in ps.contacts],
+        "slip_events": int(ps.slip_events), "contact_losses": int(ps.contact_losses),
+    }
+
+
+class RunTopics:
+    """Builds the runner's payloads and emits each to ``metrics.on_message`` and ``sink`` (if any).
+
+    Topics only the recording needs (``plant/truth``, ``tf``, ``scene``) are built only with a sink.
+    """
+
+    def __init__(self, plant: Any, sink: Sink | None, metrics: Any, *, scene_hz: float = SCENE_HZ,
+                 truth_decimation: int = TRUTH_DECIMATION) -> None:
+        self.sink = sink
+        self.metrics = metrics
+        self._plant = plant
+        self._scene: TeamScene | None = None
+        self._scene_period_ns = round(1e9 / scene_hz)
+        self._next_scene_ns = 0
+        self._truth_decimation = truth_decimation
+
+    def emit(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
+        """The one path out of the runner: the metrics and the recording see the same dict."""
+        self.metrics.on_message(topic, t_ns, payload)
+        if self.sink is not None:
+            self.sink(topic, t_ns, payload)
+
+    def supervisor(self, t_ns: int, ps: Any, ref: Any, alloc: Any, wrench: Any, solve_us: float,
+                   m_hat: float) -> None:
+        o = ps.object
+        self.emit("truth/object", t_ns, {"p_W": o.p_W.tolist(), "v_W": o.v_W.tolist(), "q_WO": o.q_WO.tolist()})
+        self.emit("supervisor/allocation", t_ns, {
+            "feasible": bool(alloc.feasible), "residual": float(alloc.residual), "solve_us": float(solve_us),
+            "wrench": wrench.tolist(), "m_hat": float(m_hat), "forces": alloc.forces_W.tolist(),
+        })
+        self.emit("object/reference", t_ns, {"p_W": ref.p_W.tolist(), "v_W": ref.v_W.tolist()})
+
+    def contacts(self, t_ns: int, ps: Any) -> None:
+        self.emit("truth/contacts", t_ns, {"f_e_W": [c.f_e_W.tolist() for c in ps.contacts]})
+
+    def agent(self, t_ns: int, i: int, cmd: Any, out: Any) -> None:
+        c = out.ctrl
+        self.emit(f"vehicle/{i}/status", t_ns, {
+            "f_hat_W": out.f_hat_W.tolist(), "f_lpf_W": out.f_lpf_W.tolist(), "f_d_W": cmd.f_e_d_W.tolist(),
+            "q_d": out.q_d_WB.tolist(), "thrust_norm": float(out.thrust_norm),
+            "sigma": float(c.sigma), "omega_c": float(c.omega_c), "joint_torque": out.joint_torque_Nm.tolist(),
+            "acc_lpf_W": c.acc_lpf_W.tolist(), "feedback_W": c.feedback_W.tolist(), "zeta_W": c.zeta_W.tolist(),
+            "e_p_W": (c.p_e_W - c.p_e_d_W).tolist(),
+        })
+
+    def plant(self, k: int, ps: Any) -> None:
+        """After plant step ``k`` (``ps.t_ns`` = (k + 1) plant periods)."""
+        margin = math.inf
+        for c in ps.contacts:
+            m = c.margin_N
+            if c.engaged and m < margin:  # NaN never compares smaller: a diverged contact is skipped
+                margin = m
+        self.emit("truth/tick", ps.t_ns, {
+            "engaged": [bool(c.engaged) for c in ps.contacts],
+            "margin_min_N": float(margin) if math.isfinite(margin) else None,
+            "env_contact": bool(ps.env_in_contact), "slip_events": int(ps.slip_events),
+            "contact_losses": int(ps.contact_losses),
+        })
+        if self.sink is None:
+            return
+        if k % self._truth_decimation == 0:
+            self.emit("plant/truth", ps.t_ns, plant_truth(ps))
+        if ps.t_ns >= self._next_scene_ns:
+            self._next_scene_ns = (ps.t_ns // self._scene_period_ns + 1) * self._scene_period_ns
+            if self._scene is None:
+                self._scene = TeamScene(self._plant)
+            for tf in self._scene.transforms(ps):
+                self.emit("tf", ps.t_ns, tf)
+            self.emit("scene", ps.t_ns, self._scene.update(ps))
+
+    def end(self, t_ns: int, duration_s: float, wall_s: float, steps: int) -> None:
+        self.emit("run/end", t_ns, {"duration_s": duration_s, "wall_s": wall_s, "steps": steps})

@@ -1,0 +1,96 @@
+"""The in-process run's recording: schemas, validation, Foxglove topics, metadata, sampling."""
+
+import json
+from collections import Counter
+
+from mcap.reader import make_reader
+from mcap.well_known import MessageEncoding, SchemaEncoding
+
+from qmhil.recording import Recording
+from qmhil.recording.jsonschema import validate
+
+RUN_TOPICS = {"/truth/tick", "/truth/object", "/truth/contacts", "/object/reference", "/supervisor/allocation",
+              "/vehicle/0/status", "/vehicle/1/status", "/vehicle/2/status", "/plant/truth", "/tf", "/scene",
+              "/run/end"}
+
+
+def test_every_channel_has_a_schema_and_every_message_validates(fig5_run):
+    with open(fig5_run / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert {c.topic for c in summary.channels.values()} == RUN_TOPICS
+        schemas = {}
+        for c in summary.channels.values():
+            assert c.schema_id != 0 and c.message_encoding == MessageEncoding.JSON
+            s = summary.schemas[c.schema_id]
+            assert s.encoding == SchemaEncoding.JSONSchema
+            schemas[c.id] = json.loads(s.data)
+            assert schemas[c.id]["type"] == "object"
+        n = 0
+        for _schema, channel, msg in reader.iter_messages(log_time_order=False):
+            errors = validate(json.loads(msg.data), schemas[channel.id])
+            assert errors == [], (channel.topic, errors[:3])
+            n += 1
+        assert n == summary.statistics.message_count > 0
+
+
+def test_topics_are_sampled_where_the_metrics_use_them(fig5_run):
+    counts = Counter(m.topic for m in Recording(fig5_run / "run.mcap").messages())
+    assert counts["/truth/tick"] == 1000  # every plant tick (1 kHz)
+    assert counts["/truth/object"] == counts["/object/reference"] == counts["/supervisor/allocation"] == 100
+    assert counts["/truth/contacts"] == counts["/vehicle/0/status"] == 200
+    assert counts["/plant/truth"] == 100
+    assert counts["/scene"] == 21 and counts["/tf"] == 7 * 21  # 20 Hz: object + 3 bases + 3 end-effectors
+    assert counts["/run/end"] == 1
+
+
+def test_foxglove_messages(fig5_run):
+    rec = Recording(fig5_run / "run.mcap")
+    tf_frames, scene = set(), None
+    for m in rec.messages(["/tf", "/scene"]):
+        if m.topic == "/tf":
+            assert m.schema_name == "foxglove.FrameTransform"
+            p = m.decoded()
+            assert set(p) == {"timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"}
+            assert p["parent_frame_id"] == "world"
+            assert p["timestamp"] == {"sec": m.log_time_ns // 10**9, "nsec": m.log_time_ns % 10**9}
+            q = p["rotation"]
+            assert abs(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 - 1.0) < 1e-9
+            tf_frames.add(p["child_frame_id"])
+        else:
+            assert m.schema_name == "foxglove.SceneUpdate"
+            scene = m.decoded()
+    assert tf_frames == {"object", "qm0/base", "qm0/ee", "qm1/base", "qm1/ee", "qm2/base", "qm2/ee"}
+    assert scene is not None
+    ents = {e["id"]: e for e in scene["entities"]}
+    assert set(ents) == {"object", "qm0", "qm1", "qm2", "environment"}
+    assert len(ents["object"]["spheres"]) == 1
+    assert abs(ents["object"]["spheres"][0]["size"]["x"] - 0.2) < 1e-12  # diameter of the 0.1 m sphere
+    for name in ("qm0", "qm1", "qm2"):
+        assert len(ents[name]["cubes"]) == 1 and len(ents[name]["cylinders"]) == 4 + 2  # rotors + links
+
+
+def test_metadata(fig5_run):
+    meta = Recording(fig5_run / "run.mcap").metadata()
+    sc = json.loads(meta["scenario"]["toml_as_loaded"])
+    assert sc["name"] == "paper_fig5" and sc["random_seed"] == 5
+    assert meta["qmhil"]["version"] and meta["qmhil"]["git_revision"]
+    assert meta["autopilot"]["COM_OF_LOSS_T"] == "1.0" and meta["autopilot"]["COM_OBL_RC_ACT"] == "5"
+    assert "hostname" in meta["host"] and "wall_start_unix_ns" in meta["clock"]
+    assert "NED" in meta["recording"]["world_frame"]
+
+
+def test_the_end_effector_frame_touches_the_object(fig5_run):
+    """The /tf end-effector frames sit on the object's surface (the grasp), so the scene is consistent."""
+    frames: dict[str, list[float]] = {}
+    for m in Recording(fig5_run / "run.mcap").messages(["/tf"]):
+        p = m.decoded()
+        frames[p["child_frame_id"]] = [p["translation"][k] for k in "xyz"]
+        if len(frames) == 7:
+            break
+    o = frames["object"]
+    for name in ("qm0", "qm1", "qm2"):
+        e = frames[f"{name}/ee"]
+        d = sum((a - b) ** 2 for a, b in zip(e, o, strict=True)) ** 0.5
+        assert 0.05 < d < 0.15  # grasp points are ~0.1 m from the object centre
