@@ -97,7 +97,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 # ---------------------------------------------------------------------------------------------- processes
-_PROCESS_COMMANDS = ("router",)
+_PROCESS_COMMANDS = ("router", "supervisor", "agent", "plant", "record", "sitl")
 
 
 def _add_process_commands(sub: Any) -> None:
@@ -113,6 +113,24 @@ def _add_process_commands(sub: Any) -> None:
     r = common("router", "Zenoh router (zenoh-python in router mode) on the scenario's endpoint")
     r.add_argument("--listen", help="endpoint to listen on (default: network.zenoh_router_endpoint)")
     r.add_argument("--lease-ms", type=int, help="Zenoh link lease, ms (silent-peer detection time)")
+    connect_help = "Zenoh endpoint to connect to (default: network.zenoh_router_endpoint)"
+    s = common("supervisor", "object behaviour and force distribution for the team")
+    s.add_argument("--connect", help=connect_help)
+    a = common("agent", "one vehicle's companion computer: force estimate, admittance, QM control, MAVLink")
+    a.add_argument("--vehicle", type=int, required=True, help="vehicle index (0-based)")
+    a.add_argument("--connect", help=connect_help)
+    pl = common("plant", "SITL physics behind PX4's simulator interface (TCP 4560+i), devices on Zenoh")
+    pl.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    pl.add_argument("--duration", type=float, help="stop after this much scenario time (default: run until stopped)")
+    pl.add_argument("--connect", help=connect_help)
+    rc = common("record", "record every bus message of the team into one MCAP file")
+    rc.add_argument("--out", required=True, help="MCAP file to write")
+    rc.add_argument("--connect", help=connect_help)
+    st = common("sitl", "run the team as OS processes (router, plant, mocks, agents, supervisor, recorder)")
+    st.add_argument("--out", help="output directory (default runs/<scenario name>-sitl)")
+    st.add_argument("--duration", type=float, help="scenario seconds after the release (default: the scenario's)")
+    st.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    st.add_argument("--quiet", action="store_true", help="no live display, no summary print")
 
 
 def _dispatch_process(args: argparse.Namespace) -> int:
@@ -121,6 +139,27 @@ def _dispatch_process(args: argparse.Namespace) -> int:
         from qmhil.procs import router
 
         return router.main(sc, endpoint=args.listen, lease_ms=args.lease_ms)
+    if args.command == "supervisor":
+        from qmhil.procs import supervisor
+
+        return supervisor.main(sc, endpoint=args.connect)
+    if args.command == "agent":
+        from qmhil.procs import agent
+
+        return agent.main(sc, args.vehicle, endpoint=args.connect)
+    if args.command == "plant":
+        from qmhil.procs import plant
+
+        return plant.main(sc, speed=args.speed, duration_s=args.duration, endpoint=args.connect)
+    if args.command == "record":
+        from qmhil.procs import recorder
+
+        return recorder.main(sc, args.out, endpoint=args.connect)
+    if args.command == "sitl":
+        from qmhil.sitl import orchestrator
+
+        return orchestrator.main(sc, set_args=args.set, out=args.out, duration_s=args.duration, speed=args.speed,
+                                 quiet=args.quiet)
     raise AssertionError(args.command)
 
 

@@ -273,7 +273,10 @@ def vec(x: ArrayLike) -> Any:
 
 
 def validate(msg: BusMessage) -> None:
-    """Raise :class:`MessageError` unless every number is finite, ``v`` is current and quaternions are unit."""
+    """Raise :class:`MessageError` unless every number is finite, ``v`` is current and quaternions are unit.
+
+    (A vector whose components are finite but sum beyond 1.8e308 also counts as non-finite.)
+    """
     if msg.v != SCHEMA_VERSION:
         raise MessageError(f"{type(msg).__name__}: schema version {msg.v}, expected {SCHEMA_VERSION}")
     if msg.t_ns < 0 or msg.seq < 0:
@@ -321,15 +324,16 @@ def to_builtins(msg: BusMessage) -> dict[str, Any]:
 
 
 def _finite(value: Any) -> bool:
-    if isinstance(value, bool) or value is None or isinstance(value, str | int):
-        return True
     if isinstance(value, float):
         return math.isfinite(value)
     if isinstance(value, tuple | list):
-        return all(_finite(v) for v in value)
+        try:
+            return math.isfinite(sum(value))  # NaN and ±inf propagate through a sum (fast path: flat numbers)
+        except TypeError:  # nested tuples, strings, None
+            return all(_finite(v) for v in value)
     if isinstance(value, msgspec.Struct):
         return all(_finite(getattr(value, f)) for f in value.__struct_fields__)
-    return True
+    return True  # int, bool, str, None
 
 
 def _arr(x: tuple[float, ...]) -> NDArray[np.float64]:

@@ -9,6 +9,7 @@ into the run summary.
 from __future__ import annotations
 
 import json
+import resource
 import signal
 import sys
 import threading
@@ -52,7 +53,9 @@ def bus_config(sc: Scenario, mode: Mode | None = None, endpoint: str | None = No
 
 def emit_stats(role: str, index: int, stats: dict[str, Any]) -> None:
     """Print the process's final stats line (stdout, one line of JSON after :data:`STATS_PREFIX`)."""
-    line = json.dumps({"role": role, "index": index, **stats}, separators=(",", ":"), default=_jsonable)
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = {"cpu_user_s": usage.ru_utime, "cpu_sys_s": usage.ru_stime, "max_rss_mb": usage.ru_maxrss / 1024}
+    line = json.dumps({"role": role, "index": index, **stats, **cpu}, separators=(",", ":"), default=_jsonable)
     print(STATS_PREFIX + line, flush=True)
 
 

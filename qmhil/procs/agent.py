@@ -1,0 +1,205 @@
+"""``qmhil agent --vehicle I``: one vehicle's companion computer.
+
+Runs :class:`~qmhil.nodes.agent.AgentLogic` (force estimate, admittance, QM force control) at
+``rates.agent_hz`` and talks to its autopilot only over MAVLink (:class:`~qmhil.link.AgentLink` on its
+own UDP socket: bound to ``network.mavlink_agent_port_base + I``, sending to
+``network.mavlink_autopilot_port_base + I``; one datagram parsed at a time). Its devices — the wrist F/T
+sensor and the arm's encoders and drives — are on Zenoh (``vehicle/I/ft``, ``vehicle/I/arm/state``,
+``vehicle/I/arm/command``); the supervisor's setpoint arrives on ``vehicle/I/setpoint`` and the agent
+publishes ``vehicle/I/status``.
+
+Clock: the shared clock of the device messages (SITL: the plant's). A tick is due every agent period of
+that clock; it runs when an arm-state sample at or past the due time arrives (so the agent never
+outruns the plant, and a stopped plant stops the agent's heartbeats too).
+
+Safety (DESIGN §6): every input must be fresh (its TTL on the shared clock) and valid. If one is not,
+the agent holds its last safe output (``control = "hold"``); after ``hold_before_land_s`` it asks the
+autopilot to land (``"land"``). It never re-enters offboard on its own (the link goes LOST).
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from qmhil.bus import messages as bm
+from qmhil.bus.messages import vec
+from qmhil.bus.session import Bus, Wakeup
+from qmhil.config import ConfigError, Scenario
+from qmhil.control.qm_force import Telemetry
+from qmhil.link.codec import mavlink
+from qmhil.link.mavlink_link import AgentLink, AgentLinkConfig
+from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
+from qmhil.procs.common import LoopMeter, bus_config, emit_stats, log, stop_on_signals
+
+__all__ = ["AgentParams", "main"]
+
+Control = Literal["wait", "active", "hold", "land"]
+
+
+@dataclass(frozen=True)
+class AgentParams:
+    telemetry_ttl_s: float = 0.1
+    """Autopilot attitude/position telemetry older than this (shared clock) is stale."""
+    hold_before_land_s: float = 1.0
+    """How long the last safe output is held on stale inputs before a landing is requested."""
+    status_every: int = 2
+    """Publish ``vehicle/I/status`` every this many ticks."""
+    telemetry_hz: tuple[tuple[int, float], ...] = (
+        (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100.0),
+        (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0),
+        (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+        (mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, 10.0),
+        (mavlink.MAVLINK_MSG_ID_ATTITUDE, 0.0),
+        (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0),
+        (mavlink.MAVLINK_MSG_ID_ALTITUDE, 0.0),
+    )
+    """SET_MESSAGE_INTERVAL requests (Hz, 0 = off): what the control law uses, nothing it does not."""
+
+
+def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, params: AgentParams | None = None) -> int:
+    sc = scenario
+    if not 0 <= vehicle < len(sc.vehicles):
+        raise ConfigError(f"--vehicle {vehicle}: the scenario has {len(sc.vehicles)} vehicles")
+    p = params or AgentParams()
+    net = sc.network
+    role = f"agent {vehicle}"
+    logic = AgentLogic(sc, vehicle)
+    link = AgentLink(AgentLinkConfig(sysid=vehicle + 1, target_sysid=vehicle + 1, telemetry_hz=dict(p.telemetry_hz)))
+    period_ns = round(1e9 / sc.rates.agent_hz)
+    meter = LoopMeter(period_ns)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.bind((net.host, net.mavlink_agent_port_base + vehicle))
+    udp.setblocking(False)
+    remote = (net.host, net.mavlink_autopilot_port_base + vehicle)
+    wake = Wakeup()
+    n_joints = len(sc.vehicles[vehicle].links)
+    counters = {"stale_inputs": 0, "ticks_wait": 0, "ticks_hold": 0, "udp_in": 0, "udp_out": 0, "land_requests": 0}
+    try:
+        with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus:
+            k = bus.keys
+            sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint)
+            ft_in = bus.latest(k.ft(vehicle), bm.FtSample)
+            arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify())
+            cmd_out = bus.publisher(k.arm_command(vehicle), bm.ArmCommand)
+            status_out = bus.publisher(k.status(vehicle), bm.AgentStatus)
+            bus.token("agent", vehicle)
+            log(role, f"MAVLink udp {udp.getsockname()[1]} -> {remote[1]}; waiting for the plant clock")
+            state: AgentState | None = None
+            out: AgentOutput | None = None
+            control: Control = "wait"
+            f_d: tuple[float, float, float] = (0.0, 0.0, 0.0)
+            last_active_ns: int | None = None
+            land_requested = False
+            next_due: int | None = None
+            now = 0
+            while not stop.is_set():
+                readable, _, _ = select.select([udp.fileno(), wake.fileno()], [], [], 0.1)
+                if wake.fileno() in readable:
+                    wake.drain()
+                for _ in range(256):
+                    try:
+                        d, _addr = udp.recvfrom(65535)
+                    except (BlockingIOError, ConnectionRefusedError):
+                        break
+                    counters["udp_in"] += 1
+                    link.receive(d, now)
+                arm_latest = arm_in.peek()
+                if arm_latest is None or (next_due is not None and arm_latest.t_ns < next_due):
+                    continue
+                c0 = time.perf_counter_ns()
+                now = arm_latest.t_ns
+                due = now if next_due is None else next_due
+                next_due = due + period_ns
+                if now >= next_due:  # fell behind: skip to the present
+                    next_due = now - (now - due) % period_ns + period_ns
+                link.tick(now)
+                tel = link.telemetry(now)
+                sp, ft, arm = sp_in.get(now), ft_in.get(now), arm_in.get(now)
+                fresh_tel = _fresh(tel.attitude_ns, now, p.telemetry_ttl_s) and _fresh(tel.position_ns, now,
+                                                                                       p.telemetry_ttl_s)
+                ok = sp is not None and ft is not None and arm is not None and fresh_tel
+                ok = ok and arm is not None and len(arm.theta_rad) == n_joints
+                if ok:
+                    assert sp is not None and ft is not None and arm is not None
+                    tm = Telemetry(now, tel.q_WB, tel.omega_B, tel.p_WB, tel.v_WB, np.asarray(arm.theta_rad),
+                                   np.asarray(arm.theta_dot_rad_s))  # fmt: skip
+                    cmd = sp.to_command()
+                    try:
+                        if state is None:
+                            state = logic.init_state(tm, cmd)
+                        state, out = logic.step(state, tm, np.asarray(ft.f_S), cmd)
+                        control, last_active_ns, land_requested = "active", now, False
+                        f_d = sp.f_e_d_W
+                    except RuntimeError:  # no safe output yet (first inputs unusable)
+                        ok = False
+                if not ok:
+                    counters["stale_inputs"] += 1
+                    if out is None:
+                        control = "wait"
+                        counters["ticks_wait"] += 1
+                    else:
+                        counters["ticks_hold"] += 1
+                        control = "hold"
+                        held = now - (last_active_ns or now)
+                        if held >= p.hold_before_land_s * 1e9:
+                            control = "land"
+                            if not land_requested and tel.offboard:
+                                link.request_land(now)
+                                land_requested = True
+                                counters["land_requests"] += 1
+                                log(role, f"t={now * 1e-9:.3f}: inputs stale for {held * 1e-9:.2f} s, landing")
+                if out is not None:
+                    link.send_attitude_target(now, out.q_d_WB, float(out.thrust_norm))
+                    cmd_out.put(bm.ArmCommand(t_ns=now, vehicle=vehicle, joint_torque_Nm=vec(out.joint_torque_Nm)))
+                for d in link.outbox():
+                    try:
+                        udp.sendto(d, remote)
+                        counters["udp_out"] += 1
+                    except (ConnectionRefusedError, BlockingIOError):
+                        pass
+                meter.tick(due, now, time.perf_counter_ns() - c0)
+                if meter.ticks % p.status_every == 0:
+                    status_out.put(_status(vehicle, now, control, f_d, link, tel, out, state, counters, meter))
+    finally:
+        udp.close()
+        wake.close()
+    emit_stats("agent", vehicle, {
+        "loop": meter.as_dict(), "link_state": link.state.value, "link_error": link.last_error,
+        "setpoints_sent": link.setpoints_sent, "setpoints_refused": link.setpoints_refused,
+        "bad_packets": link.codec_stats.bad_total, **counters,
+    })  # fmt: skip
+    return 0
+
+
+def _fresh(t_ns: int | None, now: int, ttl_s: float) -> bool:
+    return t_ns is not None and abs(now - t_ns) <= ttl_s * 1e9
+
+
+def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float], link: AgentLink, tel: Any,
+            out: AgentOutput | None, state: AgentState | None, counters: dict[str, int],
+            meter: LoopMeter) -> bm.AgentStatus:
+    z3 = (0.0, 0.0, 0.0)
+    if out is not None:
+        ctrl = out.ctrl
+        extra = {
+            "f_hat_W": vec(out.f_hat_W), "f_lpf_W": vec(out.f_lpf_W), "f_d_W": f_d, "q_d_WB": vec(out.q_d_WB),
+            "thrust_norm": float(out.thrust_norm), "sigma": float(ctrl.sigma), "omega_c": float(ctrl.omega_c),
+            "joint_torque_Nm": vec(out.joint_torque_Nm),
+        }  # fmt: skip
+    else:
+        extra = {"f_hat_W": z3, "f_lpf_W": z3, "f_d_W": z3, "q_d_WB": (1.0, 0.0, 0.0, 0.0), "thrust_norm": 0.0,
+                 "sigma": 0.0, "omega_c": 0.0, "joint_torque_Nm": ()}  # fmt: skip
+    return bm.AgentStatus(
+        t_ns=now, vehicle=i, control=control, link_state=link.state.value, mode=tel.mode, armed=bool(tel.armed),
+        offboard=bool(tel.offboard), link_healthy=bool(tel.link_healthy),
+        rejected_inputs=state.rejected_inputs if state is not None else 0, stale_inputs=counters["stale_inputs"],
+        setpoints_sent=link.setpoints_sent, setpoints_refused=link.setpoints_refused, bad_packets=tel.bad_packets,
+        timesync_rtt_ns=tel.timesync_rtt_ns, loop=meter.stats(), **extra,
+    )  # fmt: skip
+

@@ -1,0 +1,332 @@
+"""``qmhil plant``: the SITL physics behind PX4's simulator interface, and the companion devices on Zenoh.
+
+Clock: the plant owns time. ``t_ns`` on every wire is the simulator clock (ns since the plant started);
+it advances one physics period (``rates.plant_hz``) per step, paced against the wall clock at ``speed``
+(1.0 = real time; slower if the machine cannot keep up).
+
+Autopilots (PX4 SITL or a mock) connect as TCP clients to ``network.simulator_port_base + i``. Lockstep
+at ``rates.autopilot_hz``: the plant sends HIL_STATE_QUATERNION + HIL_SENSOR to every autopilot, waits
+for each one's HIL_ACTUATOR_CONTROLS of that instant, then integrates with those motor commands held.
+
+Start: the team begins grasping the object in a trimmed hover (the same initial condition as
+``qmhil run``), but real autopilots boot disarmed. So the plant *holds* the world still
+(``phase = "hold"``: sensors keep reporting, physics does not integrate) until every autopilot reports
+armed in its actuator messages, then releases it (``phase = "run"``); scenario time ``t_run_ns`` counts
+from the release.
+
+Zenoh: ``vehicle/<i>/ft`` and ``vehicle/<i>/arm/state`` at ``rates.agent_hz``; ``object/state`` (mocap)
+and ``plant/truth`` (for the recorder) at ``rates.supervisor_hz``, at the same instants. Joint torques come
+from ``vehicle/<i>/arm/command``; a missing, stale or malformed command leaves that arm unpowered.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from qmhil.bus import messages as bm
+from qmhil.bus.messages import vec
+from qmhil.bus.session import Bus, Latest, TypedPublisher
+from qmhil.config import Scenario
+from qmhil.link.codec import MavCodec, mavlink
+from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic
+from qmhil.plant import Plant, PlantState
+from qmhil.procs.common import LoopMeter, bus_config, emit_stats, log, stop_on_signals
+from qmhil.sitl.hil import StreamFramer, armed, hil_messages, motor_commands
+
+__all__ = ["ContactLog", "initial_plant_state", "main"]
+
+_SIM_COMPID = 51
+_MAX_NEW_CONTACTS = 1000
+
+
+class PlantError(RuntimeError):
+    pass
+
+
+def initial_plant_state(sc: Scenario, plant: Plant) -> PlantState:
+    """The scenario's initial condition: each grasp preloaded with the allocation for the object at rest."""
+    sup = SupervisorLogic(sc)
+    o0 = ObjectEstimate(0, np.asarray(sc.object.initial_position_W_m, float), np.zeros(3),
+                        np.array([1.0, 0, 0, 0]), np.zeros(3))  # fmt: skip
+    _, cmds, *_ = sup.step(sup.init_state(), 0.0, o0)
+    return plant.initial_state(np.array([-c.f_e_d_W for c in cmds]))
+
+
+class ContactLog:
+    """Contact events over every physics step (the summary's friction margin and new-contact times)."""
+
+    def __init__(self, n: int) -> None:
+        self.min_margin = math.inf
+        self.new_contact_t: list[float] = []
+        self._engaged = [True] * n  # every grasp starts engaged
+        self._env = False
+
+    def on_plant(self, ps: PlantState) -> None:
+        t = ps.t_ns * 1e-9
+        for i, c in enumerate(ps.contacts):
+            if c.engaged:
+                if c.margin_N < self.min_margin:  # NaN never compares smaller
+                    self.min_margin = float(c.margin_N)
+                if not self._engaged[i]:
+                    self.new_contact_t.append(t)
+            self._engaged[i] = bool(c.engaged)
+        if ps.env_in_contact and not self._env:
+            self.new_contact_t.append(t)
+        self._env = bool(ps.env_in_contact)
+
+
+@dataclass
+class _Autopilot:
+    index: int
+    sock: socket.socket
+    framer: StreamFramer
+    codec: MavCodec
+    armed: bool = False
+    bytes_in: int = 0
+    actuator_msgs: int = 0
+    stale_actuators: int = 0
+
+
+@dataclass
+class _Pubs:
+    ft: list[TypedPublisher[bm.FtSample]]
+    arm: list[TypedPublisher[bm.ArmState]]
+    obj: TypedPublisher[bm.ObjectState]
+    truth: TypedPublisher[bm.PlantTruth]
+    arm_cmd: list[Latest[bm.ArmCommand]] = field(default_factory=list)
+
+
+def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = None,
+         endpoint: str | None = None) -> int:
+    """Run the plant until SIGINT/SIGTERM (or ``duration_s`` of scenario time after the release)."""
+    if not speed > 0:
+        raise ValueError("speed must be positive")
+    sc = scenario
+    net = sc.network
+    n = len(sc.vehicles)
+    with stop_on_signals() as stop:
+        servers = [_listen(net.host, net.simulator_port_base + i) for i in range(n)]
+        try:
+            with Bus(bus_config(sc, endpoint=endpoint)) as bus:
+                k = bus.keys
+                pubs = _Pubs(
+                    ft=[bus.publisher(k.ft(i), bm.FtSample) for i in range(n)],
+                    arm=[bus.publisher(k.arm_state(i), bm.ArmState) for i in range(n)],
+                    obj=bus.publisher(k.object_state(), bm.ObjectState),
+                    truth=bus.publisher(k.plant_truth(), bm.PlantTruth),
+                    arm_cmd=[bus.latest(k.arm_command(i), bm.ArmCommand) for i in range(n)],
+                )
+                bus.token("plant")
+                log("plant", f"simulator ports {net.simulator_port_base}..{net.simulator_port_base + n - 1}, "
+                             f"waiting for {n} autopilots")
+                aps = _accept_all(servers, stop)
+                if aps is None:
+                    emit_stats("plant", 0, {"stopped": "before autopilots connected"})
+                    return 0
+                log("plant", "all autopilots connected; holding the team until every autopilot is armed")
+                stats = _run(sc, aps, pubs, stop, speed, duration_s)
+                emit_stats("plant", 0, stats)
+                return 0
+        except PlantError as e:
+            log("plant", f"error: {e}")
+            return 3
+        finally:
+            for s in servers:
+                s.close()
+
+
+def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event, speed: float,
+         duration_s: float | None) -> dict[str, Any]:
+    plant = Plant(sc)
+    rng = np.random.default_rng(sc.random_seed)
+    ps = initial_plant_state(sc, plant)
+    n = len(sc.vehicles)
+    m_arm = [len(v.links) for v in sc.vehicles]
+    dt_ns = plant.dt_ns
+    hil_ns = round(1e9 / sc.rates.autopilot_hz)
+    ag_ns = round(1e9 / sc.rates.agent_hz)
+    sup_ns = round(1e9 / sc.rates.supervisor_hz)
+    metrics = ContactLog(n)
+    meter = LoopMeter(hil_ns)
+    motor = np.zeros((n, 4))
+    torque = np.zeros((n, max(m_arm)))
+    stale_torque = [0] * n
+    phase: bm.Phase = "hold"
+    t = 0
+    next_hil = next_ag = next_sup = 0
+    wall0 = time.monotonic_ns()
+    wall_release: int | None = None
+    t_release: int | None = None
+    waits_us: list[float] = []
+    sensors: Any = None
+    mocap: Any = None
+    while not stop.is_set():
+        c0 = time.perf_counter_ns()
+        due_hil, due_ag, due_sup = t >= next_hil, t >= next_ag, t >= next_sup
+        if due_hil or due_ag or due_sup:
+            sensors, mocap = plant.sense(ps, rng)
+        wait_ns = 0
+        if due_hil:
+            next_hil += hil_ns
+            for ap in aps:
+                data = b"".join(ap.codec.encode(m, t) for m in hil_messages(ap.codec.mav, t, sensors[ap.index]))
+                _send(ap, data)
+            w0 = time.perf_counter_ns()
+            if not _await_actuators(aps, t // 1000, motor, stop):
+                break
+            wait_ns = time.perf_counter_ns() - w0
+            waits_us.append(wait_ns * 1e-3)
+            if phase == "hold" and all(ap.armed for ap in aps):
+                phase, t_release, wall_release = "run", t, time.monotonic_ns()
+                log("plant", f"all autopilots armed at t = {t * 1e-9:.3f} s: releasing the team")
+        t_run = ps.t_ns
+        if due_ag:
+            next_ag += ag_ns
+            for i, s in enumerate(sensors):
+                pubs.ft[i].put(bm.FtSample(t_ns=t, vehicle=i, f_S=vec(s.ft_S)))
+                pubs.arm[i].put(bm.ArmState(t_ns=t, vehicle=i, theta_rad=vec(s.theta),
+                                            theta_dot_rad_s=vec(s.theta_dot)))
+        if due_sup:
+            next_sup += sup_ns
+            rtf = (t_run / (time.monotonic_ns() - wall_release)) if wall_release and t_run else 0.0
+            pubs.truth.put(_truth(t, phase, ps, metrics, rtf, meter.stats()))
+            pubs.obj.put(bm.ObjectState(t_ns=t, t_run_ns=t_run, phase=phase, p_W=vec(mocap.p_W), v_W=vec(mocap.v_W),
+                                        q_W_O=vec(mocap.q_WO / np.linalg.norm(mocap.q_WO)),
+                                        omega_W=vec(mocap.omega_W)))
+        for i in range(n):
+            cmd = pubs.arm_cmd[i].get(t)
+            if cmd is not None and cmd.vehicle == i and len(cmd.joint_torque_Nm) == m_arm[i]:
+                torque[i, : m_arm[i]] = cmd.joint_torque_Nm
+            else:
+                torque[i, :] = 0.0
+                stale_torque[i] += phase == "run"
+        if phase == "run":
+            ps = plant.step(ps, motor, torque)
+            metrics.on_plant(ps)
+        t += dt_ns
+        if due_hil:
+            meter.tick(t - dt_ns, int((time.monotonic_ns() - wall0) * speed), time.perf_counter_ns() - c0 - wait_ns)
+            ahead_ns = int(t / speed) - (time.monotonic_ns() - wall0)
+            if ahead_ns > 0:
+                time.sleep(ahead_ns * 1e-9)
+            elif -ahead_ns > 50 * hil_ns / speed:
+                wall0 = time.monotonic_ns() - int(t / speed)  # far behind: do not burst to catch up
+        if duration_s is not None and phase == "run" and ps.t_ns >= duration_s * 1e9:
+            break
+    wall = (time.monotonic_ns() - wall_release) * 1e-9 if wall_release else 0.0
+    return {
+        "t_sim_s": t * 1e-9,
+        "t_release_s": None if t_release is None else t_release * 1e-9,
+        "t_run_s": ps.t_ns * 1e-9,
+        "realtime_factor": (ps.t_ns * 1e-9 / wall) if wall > 0 else None,
+        "physics_hz_wall": (ps.t_ns / dt_ns / wall) if wall > 0 else None,
+        "lockstep": meter.as_dict(),
+        "lockstep_wait_us_p50": float(np.percentile(waits_us, 50)) if waits_us else None,
+        "lockstep_wait_us_p99": float(np.percentile(waits_us, 99)) if waits_us else None,
+        "actuator_msgs": [ap.actuator_msgs for ap in aps],
+        "stale_arm_command_steps": stale_torque,
+        "arm_command_rejected": [h.rejected for h in pubs.arm_cmd],
+        "slip_events": ps.slip_events,
+    }
+
+
+def _truth(t: int, phase: bm.Phase, ps: PlantState, metrics: ContactLog, rtf: float,
+           loop: bm.LoopStats) -> bm.PlantTruth:
+    o = ps.object
+    margin = metrics.min_margin
+    return bm.PlantTruth(
+        t_ns=t, t_run_ns=ps.t_ns, phase=phase, object_p_W=vec(o.p_W), object_v_W=vec(o.v_W),
+        object_q_W_O=vec(o.q_WO / np.linalg.norm(o.q_WO)), object_mass_kg=float(o.mass_kg),
+        contact_f_e_W=tuple(vec(c.f_e_W) for c in ps.contacts),
+        contact_engaged=tuple(bool(c.engaged) for c in ps.contacts),
+        contact_margin_N=tuple(float(c.margin_N) for c in ps.contacts), env_in_contact=bool(ps.env_in_contact),
+        slip_events=int(ps.slip_events), contact_losses=int(ps.contact_losses),
+        min_friction_margin_N=float(margin) if np.isfinite(margin) else None,
+        new_contacts_s=tuple(round(x, 6) for x in metrics.new_contact_t[:_MAX_NEW_CONTACTS]),
+        realtime_factor=float(rtf), loop=loop,
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------- sockets
+def _listen(host: str, port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        s.bind((host, port))
+    except OSError as e:
+        s.close()
+        raise PlantError(f"cannot listen on {host}:{port}: {e}") from None
+    s.listen(1)
+    s.setblocking(False)
+    return s
+
+
+def _accept_all(servers: list[socket.socket], stop: threading.Event) -> list[_Autopilot] | None:
+    conns: dict[int, socket.socket] = {}
+    while len(conns) < len(servers):
+        if stop.is_set():
+            for c in conns.values():
+                c.close()
+            return None
+        pending = [s for i, s in enumerate(servers) if i not in conns]
+        readable, _, _ = select.select(pending, [], [], 0.2)
+        for s in readable:
+            i = servers.index(s)
+            try:
+                c, addr = s.accept()
+            except BlockingIOError:
+                continue
+            c.setblocking(True)
+            c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            conns[i] = c
+            log("plant", f"autopilot {i} connected from {addr[0]}:{addr[1]}")
+    return [_Autopilot(i, c, StreamFramer(MavCodec(i + 1, _SIM_COMPID)), MavCodec(i + 1, _SIM_COMPID))
+            for i, c in sorted(conns.items())]  # fmt: skip
+
+
+def _send(ap: _Autopilot, data: bytes) -> None:
+    try:
+        ap.sock.sendall(data)
+    except OSError as e:
+        raise PlantError(f"autopilot {ap.index}: connection lost ({e})") from None
+
+
+def _await_actuators(aps: list[_Autopilot], time_usec: int, motor: np.ndarray, stop: threading.Event) -> bool:
+    """Wait for every autopilot's HIL_ACTUATOR_CONTROLS of ``time_usec``. False if asked to stop."""
+    waiting = {ap.sock: ap for ap in aps}
+    warned = time.monotonic() + 5.0
+    while waiting:
+        if stop.is_set():
+            return False
+        readable, _, _ = select.select(list(waiting), [], [], 0.2)
+        if not readable and time.monotonic() > warned:
+            log("plant", f"lockstep: still waiting for autopilot(s) {sorted(a.index for a in waiting.values())}")
+            warned = time.monotonic() + 5.0
+        for sock in readable:
+            ap = waiting[sock]
+            try:
+                data = sock.recv(65536)
+            except OSError as e:
+                raise PlantError(f"autopilot {ap.index}: connection lost ({e})") from None
+            if not data:
+                raise PlantError(f"autopilot {ap.index} closed the simulator connection")
+            ap.bytes_in += len(data)
+            for msg in ap.framer.feed(data):
+                if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                    continue
+                ap.actuator_msgs += 1
+                if int(msg.time_usec) != time_usec:
+                    ap.stale_actuators += 1
+                    continue
+                motor[ap.index] = motor_commands(msg)
+                ap.armed = armed(msg)
+                waiting.pop(sock, None)
+    return True

@@ -1,0 +1,105 @@
+"""PX4's simulator protocol (MAVLink over TCP 4560+i), sans-IO: what the plant sends, what it gets back.
+
+The simulator sends HIL_STATE_QUATERNION (attitude, rates, position as lat/lon/alt, velocity, acceleration)
+and then HIL_SENSOR (IMU, mag, baro) for one instant; in lockstep the autopilot answers every HIL_SENSOR
+with exactly one HIL_ACTUATOR_CONTROLS stamped with the same ``time_usec``. :class:`StreamFramer` cuts a
+TCP byte stream into complete MAVLink frames and decodes them (a partial frame waits for more bytes).
+
+Wire precision, as PX4 defines it: position 1e-7° (≈ 1.1 cm north, less east), altitude 1 mm,
+velocity 1 cm/s, acceleration 1 mG in HIL_STATE_QUATERNION.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from qmhil.link.codec import MavCodec, mavlink
+from qmhil.plant.physics import VehicleSensors
+
+__all__ = ["HOME", "StreamFramer", "armed", "hil_messages", "motor_commands"]
+
+HOME = (47.397742, 8.545594, 488.0)
+"""Home latitude, longitude (deg) and altitude AMSL (m): PX4 SITL's (and the mock's) default."""
+
+_EARTH_R = 6_378_137.0
+_G = 9.81
+_FIELDS_ALL = 0x1FFF
+
+
+def hil_messages(mav: Any, t_ns: int, s: VehicleSensors, home: tuple[float, float, float] = HOME) -> list[Any]:
+    """HIL_STATE_QUATERNION then HIL_SENSOR for vehicle sensors ``s`` at ``t_ns`` (simulator clock)."""
+    lat0, lon0, alt0 = home
+    p, v = np.asarray(s.p_WB, float), np.asarray(s.v_WB, float)
+    lat = lat0 + math.degrees(float(p[0]) / _EARTH_R)
+    lon = lon0 + math.degrees(float(p[1]) / (_EARTH_R * math.cos(math.radians(lat0))))
+    alt = alt0 - float(p[2])
+    us = int(t_ns // 1000)
+    acc = np.asarray(s.accel_B, float)
+    gyro = np.asarray(s.omega_B, float)
+    acc_mg = np.clip(np.round(acc / _G * 1000.0), -32767, 32767).astype(int)
+    vel_cm = np.clip(np.round(v * 100.0), -32767, 32767).astype(int)
+    state = mav.hil_state_quaternion_encode(
+        us, [float(x) for x in s.q_WB], float(gyro[0]), float(gyro[1]), float(gyro[2]),
+        int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+        int(vel_cm[0]), int(vel_cm[1]), int(vel_cm[2]), 0, 0, int(acc_mg[0]), int(acc_mg[1]), int(acc_mg[2]),
+    )  # fmt: skip
+    pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+    sensor = mav.hil_sensor_encode(
+        us, float(acc[0]), float(acc[1]), float(acc[2]), float(gyro[0]), float(gyro[1]), float(gyro[2]),
+        0.21, 0.01, 0.43, pressure_hpa, 0.0, alt, 20.0, _FIELDS_ALL, 0,
+    )  # fmt: skip
+    return [state, sensor]
+
+
+def motor_commands(msg: Any, n_rotors: int = 4) -> np.ndarray:
+    """Motor commands in [0, 1] from HIL_ACTUATOR_CONTROLS (non-finite → 0)."""
+    u = np.asarray(msg.controls[:n_rotors], dtype=float)
+    return np.clip(np.where(np.isfinite(u), u, 0.0), 0.0, 1.0)
+
+
+def armed(msg: Any) -> bool:
+    return bool(int(msg.mode) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+class StreamFramer:
+    """Complete MAVLink frames out of a TCP byte stream, decoded by ``codec`` (bad frames are counted)."""
+
+    def __init__(self, codec: MavCodec, max_pending: int = 65536) -> None:
+        self.codec = codec
+        self._buf = b""
+        self._max = max_pending
+
+    def feed(self, data: bytes) -> list[Any]:
+        buf = self._buf + bytes(data)
+        cut = _complete_prefix(buf)
+        self._buf = buf[cut:]
+        if len(self._buf) > self._max:
+            self._buf = b""  # junk that never completes a frame
+        return self.codec.decode_datagram(buf[:cut]) if cut else []
+
+
+def _complete_prefix(buf: bytes) -> int:
+    """Length of the prefix of ``buf`` that holds only complete frames (and junk between them)."""
+    i, n, end = 0, len(buf), 0
+    while i < n:
+        b = buf[i]
+        if b == 0xFD:
+            if n - i < 3:
+                break
+            length = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
+        elif b == 0xFE:
+            if n - i < 2:
+                break
+            length = 8 + buf[i + 1]
+        else:
+            i += 1
+            end = i
+            continue
+        if n - i < length:
+            break
+        i += length
+        end = i
+    return end

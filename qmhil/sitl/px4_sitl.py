@@ -1,0 +1,183 @@
+"""The PX4 mock autopilot as a SITL process: :class:`~firmware_mocks.px4.Px4Mock` between two sockets.
+
+Like PX4 SITL instance ``i``: a TCP *client* of the simulator on ``network.simulator_port_base + i``
+(HIL in, HIL_ACTUATOR_CONTROLS out, lockstep), and the offboard/API MAVLink link on UDP, bound to
+``network.mavlink_autopilot_port_base + i`` and sending to ``network.mavlink_agent_port_base + i``
+(14580+i → 14540+i). Optionally a GCS link (bound 18570+i, sending to ``network.mavlink_gcs_port``).
+So a real PX4 SITL binary is a drop-in replacement for this process.
+
+The mock's clock is the simulator's: it advances with every HIL_SENSOR, and MAVLink datagrams are
+handed to the mock stamped with the newest simulator time. System id ``i + 1``, component 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import select
+import socket
+import sys
+import threading
+import time
+from typing import Any
+
+from firmware_mocks.px4 import Px4Mock, Px4MockConfig
+from qmhil.config import ConfigError, Scenario, load_scenario
+from qmhil.nodes.autopilot import autopilot_params
+from qmhil.procs.common import emit_stats, log, stop_on_signals
+
+__all__ = ["cli", "main", "mock_config"]
+
+_GCS_LOCAL_BASE = 18570
+
+
+def mock_config(sc: Scenario, instance: int) -> Px4MockConfig:
+    """The mock for vehicle ``instance``: gains and geometry from the scenario, failsafe parameters set."""
+    v = sc.vehicles[instance]
+    mass = v.base_mass_kg + sum(link.mass_kg for link in v.links)
+    params: dict[str, float | int] = {
+        "COM_OF_LOSS_T": sc.autopilot.com_of_loss_t_s,
+        "COM_OBL_RC_ACT": sc.autopilot.com_obl_rc_act,
+    }
+    return Px4MockConfig(sysid=instance + 1, compid=1, controller=autopilot_params(sc, instance),
+                         control_rate_hz=sc.rates.autopilot_hz, mass_kg=mass, params=params,
+                         endpoints=("api", "gcs"))  # fmt: skip
+
+
+def main(scenario: Scenario, instance: int, *, gcs: bool = False) -> int:
+    """Run mock autopilot ``instance`` until SIGINT/SIGTERM or the simulator closes the connection (exit 0);
+    exit 3 if the connection breaks."""
+    sc = scenario
+    if not 0 <= instance < len(sc.vehicles):
+        raise ConfigError(f"--instance {instance}: the scenario has {len(sc.vehicles)} vehicles")
+    net = sc.network
+    name = f"px4-mock {instance}"
+    mock = Px4Mock(mock_config(sc, instance))
+    api = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    api.bind((net.host, net.mavlink_autopilot_port_base + instance))
+    api.setblocking(False)
+    api_remote = (net.host, net.mavlink_agent_port_base + instance)
+    gcs_sock: socket.socket | None = None
+    if gcs:
+        gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs_sock.bind((net.host, _GCS_LOCAL_BASE + instance))
+        gcs_sock.setblocking(False)
+    stats: dict[str, Any] = {"hil_steps": 0, "udp_in": 0, "udp_out": 0}
+    with stop_on_signals() as stop:
+        try:
+            sim = _connect(net.host, net.simulator_port_base + instance, stop)
+            if sim is None:
+                emit_stats("px4-mock", instance, {"stopped": "before the simulator accepted"})
+                return 0
+            log(name, f"simulator connected; MAVLink api udp {api.getsockname()[1]} -> {api_remote[1]}")
+            rc = _loop(mock, sim, api, api_remote, gcs_sock, (net.host, net.mavlink_gcs_port), stop, stats, name)
+            sim.close()
+        finally:
+            api.close()
+            if gcs_sock is not None:
+                gcs_sock.close()
+    c = mock.counters
+    stats |= {
+        "nav_state": mock.nav_state.value, "armed": mock.armed, "failsafes": c.failsafes,
+        "setpoints_accepted": c.setpoints_accepted, "setpoints_used": c.setpoints_used,
+        "setpoints_rejected": c.setpoints_rejected, "control_steps": c.control_steps,
+        "bad_packets": {k: v.bad_total for k, v in mock.codec_stats.items()},
+    }  # fmt: skip
+    emit_stats("px4-mock", instance, stats)
+    return rc
+
+
+def _loop(mock: Px4Mock, sim: socket.socket, api: socket.socket, api_remote: tuple[str, int],
+          gcs: socket.socket | None, gcs_remote: tuple[str, int], stop: threading.Event, stats: dict[str, Any],
+          name: str) -> int:
+    socks: list[socket.socket] = [sim, api] + ([gcs] if gcs is not None else [])
+    wall0: float | None = None
+    while not stop.is_set():
+        readable, _, _ = select.select(socks, [], [], 0.2)
+        now_ns = mock.estimate.t_ns if mock.estimate is not None else 0
+        for s in readable:
+            if s is sim:
+                try:
+                    data = sim.recv(65536)
+                except OSError as e:
+                    log(name, f"simulator connection lost: {e}")
+                    return 3
+                if not data:  # the simulator ended the session (as PX4 SITL, the autopilot stops too)
+                    log(name, "simulator closed the connection: stopping")
+                    return 0
+                before = mock.counters.sim_messages
+                mock.receive_sim(data)
+                if mock.counters.sim_messages != before:
+                    if wall0 is None:
+                        wall0 = time.monotonic()
+                    stats["hil_steps"] += 1
+            else:
+                ep = "api" if s is api else "gcs"
+                for _ in range(64):
+                    try:
+                        d, _addr = s.recvfrom(65535)
+                    except (BlockingIOError, ConnectionRefusedError):
+                        break
+                    stats["udp_in"] += 1
+                    mock.receive(d, now_ns, ep)
+        for ev in mock.drain_events():
+            log(name, f"t={ev.t_ns * 1e-9:.3f} {ev.kind}: {ev.text}")
+        for ep, d in mock.outbox():
+            try:
+                if ep == "sim":
+                    sim.sendall(d)
+                elif ep == "api":
+                    api.sendto(d, api_remote)
+                    stats["udp_out"] += 1
+                elif ep == "gcs" and gcs is not None:
+                    gcs.sendto(d, gcs_remote)
+            except (ConnectionRefusedError, BlockingIOError):
+                pass  # nobody listening on the UDP peer yet (ICMP unreachable): like PX4, keep going
+            except OSError as e:
+                if ep == "sim":
+                    log(name, f"simulator connection lost: {e}")
+                    return 3
+    if wall0 is not None:
+        stats["hil_hz_wall"] = stats["hil_steps"] / max(time.monotonic() - wall0, 1e-9)
+    return 0
+
+
+def _connect(host: str, port: int, stop: threading.Event) -> socket.socket | None:
+    while not stop.is_set():
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            s.connect((host, port))
+        except OSError:
+            s.close()
+            time.sleep(0.1)
+            continue
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return s
+    return None
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """``qmhil-px4-mock SCENARIO --instance I`` (also ``python -m qmhil.sitl.px4_sitl``)."""
+    import json
+
+    p = argparse.ArgumentParser(prog="qmhil-px4-mock", description="PX4-personality mock autopilot for SITL")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--instance", "-i", type=int, required=True, help="vehicle index (0-based)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario field")
+    p.add_argument("--gcs", action="store_true", help="also serve a GCS link (udp 18570+i -> network.mavlink_gcs_port)")
+    args = p.parse_args(argv)
+    overrides: dict[str, Any] = {}
+    for item in args.set:
+        key, _, raw = item.partition("=")
+        try:
+            overrides[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            overrides[key] = raw
+    try:
+        return main(load_scenario(args.scenario, overrides), args.instance, gcs=args.gcs)
+    except ConfigError as e:
+        print(f"qmhil-px4-mock: config error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(cli())
