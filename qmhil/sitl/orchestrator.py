@@ -1,0 +1,420 @@
+"""``qmhil sitl SCENARIO``: the whole team as separate OS processes on loopback, with a live display.
+
+Starts, each in its own session/process group (stdout/stderr to ``DIR/logs/<name>.{out,err}``, pids in
+``DIR/processes.json`` as they start):
+the Zenoh router, the recorder (``DIR/run.mcap``), the plant, one PX4 mock autopilot and one agent per
+vehicle, and the supervisor — ``3 + 2N`` processes. It follows the run on the bus (liveliness, object
+state, agent status, ground truth) and ends it when the scenario time reaches the duration, on Ctrl-C
+(SIGINT) or SIGTERM, or when a child dies. Children are stopped by pid in dependency order (supervisor,
+agents, plant, autopilots, recorder, router): SIGINT, then SIGTERM, then SIGKILL, each after a grace
+period. Then ``DIR/summary.json`` (the ``qmhil run`` fields computed from the recording, plus a
+``sitl`` section with every process's exit code and loop statistics) is written and printed.
+
+Exit code: 0 when the run completed and every child exited 0; 1 when a child died early (its name,
+exit code and last stderr lines are printed) or the team never got going; 130 after Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any
+
+import numpy as np
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+import qmhil
+from qmhil.bus import messages as bm
+from qmhil.bus.session import Bus, BusConfig
+from qmhil.config import Scenario
+from qmhil.procs.common import STATS_PREFIX
+from qmhil.sitl.summary import read_recording, summarize
+
+__all__ = ["Child", "RunOutcome", "main", "child_commands"]
+
+STOP_ORDER = ("supervisor", "agent", "plant", "px4-mock", "recorder", "router")
+_GRACE_S = (5.0, 3.0)  # after SIGINT, after SIGTERM (then SIGKILL)
+
+
+@dataclass
+class Child:
+    name: str
+    role: str
+    argv: list[str]
+    popen: subprocess.Popen[bytes] | None = None
+    out_path: Path | None = None
+    err_path: Path | None = None
+    exit_code: int | None = None
+    stopped_by_us: bool = False
+    signals_sent: list[str] = field(default_factory=list)
+    _files: list[IO[bytes]] = field(default_factory=list)
+
+    @property
+    def pid(self) -> int | None:
+        return self.popen.pid if self.popen is not None else None
+
+    def poll(self) -> int | None:
+        if self.popen is None:
+            return None
+        if self.exit_code is None:
+            self.exit_code = self.popen.poll()
+        return self.exit_code
+
+    def stderr_tail(self, n: int = 15) -> str:
+        if self.err_path is None or not self.err_path.exists():
+            return ""
+        lines = self.err_path.read_text(errors="replace").splitlines()
+        return "\n".join(lines[-n:])
+
+    def stats(self) -> dict[str, Any] | None:
+        if self.out_path is None or not self.out_path.exists():
+            return None
+        for line in reversed(self.out_path.read_text(errors="replace").splitlines()):
+            if line.startswith(STATS_PREFIX):
+                try:
+                    parsed: dict[str, Any] = json.loads(line[len(STATS_PREFIX):])
+                    return parsed
+                except json.JSONDecodeError:
+                    return None
+        return None
+
+
+@dataclass
+class RunOutcome:
+    ended: str  # "completed", "interrupted", "failed"
+    reason: str
+    failed_child: Child | None = None
+    t_release_wall: float | None = None
+
+
+def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_dir: Path, speed: float,
+                   python: str = sys.executable) -> list[Child]:
+    """The processes of a SITL run, in start order."""
+    base = [python, "-m", "qmhil.cli"]
+    sets = [a for s in set_args for a in ("--set", s)]
+    n = len(sc.vehicles)
+    kids = [
+        Child("router", "router", base + ["router", scenario_path, *sets]),
+        Child("recorder", "recorder", base + ["record", scenario_path, *sets, "--out", str(out_dir / "run.mcap")]),
+        Child("plant", "plant", base + ["plant", scenario_path, *sets, "--speed", repr(speed)]),
+    ]
+    kids += [Child(f"px4-mock-{i}", "px4-mock",
+                   [python, "-m", "qmhil.sitl.px4_sitl", scenario_path, "--instance", str(i), *sets])
+             for i in range(n)]  # fmt: skip
+    kids += [Child(f"agent-{i}", "agent", base + ["agent", scenario_path, *sets, "--vehicle", str(i)])
+             for i in range(n)]  # fmt: skip
+    kids.append(Child("supervisor", "supervisor", base + ["supervisor", scenario_path, *sets]))
+    return kids
+
+
+def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Path | None = None,
+         duration_s: float | None = None, speed: float = 1.0, quiet: bool = False,
+         startup_timeout_s: float = 120.0, run_timeout_s: float | None = None) -> int:
+    """Run ``scenario`` (loaded from ``scenario.source`` with ``set_args`` overrides) as processes."""
+    sc = scenario
+    if not sc.source:
+        raise ValueError("the scenario must come from a file (its children load it again)")
+    if not speed > 0:
+        raise ValueError("speed must be positive")
+    duration = sc.duration_s if duration_s is None else float(duration_s)
+    out_dir = Path(out or f"runs/{sc.name}-sitl")
+    (out_dir / "logs").mkdir(parents=True, exist_ok=True)
+    mcap = out_dir / "run.mcap"
+    for stale in (mcap, out_dir / "processes.json", out_dir / "summary.json"):
+        stale.unlink(missing_ok=True)
+    err = Console(stderr=True)
+    kids = child_commands(sc, sc.source, list(set_args or []), out_dir, speed)
+    timeout = run_timeout_s if run_timeout_s is not None else 60.0 + 30.0 * duration / speed
+    wall0 = time.monotonic()
+    with _interrupt_flag() as interrupted:
+        try:
+            outcome = _run(sc, kids, out_dir, duration, startup_timeout_s, timeout, interrupted, err, quiet)
+        finally:
+            _stop_all(kids)
+    wall = time.monotonic() - wall0
+    summary = _summary(sc, kids, out_dir, duration, speed, outcome, wall)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if not quiet:
+        print(json.dumps(summary, indent=2))
+    if outcome.ended == "failed":
+        c = outcome.failed_child
+        msg = f"qmhil sitl: {outcome.reason}"
+        if c is not None:
+            msg += f"\n--- last stderr lines of {c.name} ({c.err_path}):\n{c.stderr_tail()}"
+        print(msg, file=sys.stderr)
+        return 1
+    if outcome.ended == "interrupted":
+        print(f"qmhil sitl: interrupted; stopped {len(kids)} processes, recording {mcap}", file=sys.stderr)
+        return 130
+    unclean = [c for c in kids if c.exit_code != 0]
+    if unclean:
+        print("qmhil sitl: processes did not exit cleanly: "
+              + ", ".join(f"{c.name} (code {c.exit_code})" for c in unclean), file=sys.stderr)
+        return 1
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- running
+def _run(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, startup_timeout_s: float,
+         run_timeout_s: float, interrupted: list[bool], err: Console, quiet: bool) -> RunOutcome:
+    env = _child_env()
+    by_name = {c.name: c for c in kids}
+    host, port = _tcp_endpoint(sc.network.zenoh_router_endpoint)
+    _start(by_name["router"], out_dir, env)
+    deadline = time.monotonic() + startup_timeout_s
+    while not _port_open(host, port):
+        if (o := _check(kids, interrupted)) is not None:
+            return o
+        if time.monotonic() > deadline:
+            return RunOutcome("failed", f"router did not listen on {host}:{port}", by_name["router"])
+        time.sleep(0.05)
+    cfg = BusConfig.from_scenario(sc, mode="client")
+    with Bus(cfg) as bus:
+        k = bus.keys
+        alive = bus.watch_liveliness()
+        obj = bus.latest(k.object_state(), bm.ObjectState, ttl_s=1e9)
+        truth = bus.latest(k.plant_truth(), bm.PlantTruth, ttl_s=1e9)
+        ref = bus.latest(k.object_reference(), bm.ObjectReference, ttl_s=1e9)
+        n = len(sc.vehicles)
+        status = [bus.latest(k.status(i), bm.AgentStatus, ttl_s=1e9) for i in range(n)]
+        _start(by_name["recorder"], out_dir, env)
+        while not alive.is_alive("recorder"):
+            if (o := _check(kids, interrupted)) is not None:
+                return o
+            if time.monotonic() > deadline:
+                return RunOutcome("failed", "the recorder never joined the bus", by_name["recorder"])
+            time.sleep(0.05)
+        for c in kids:
+            if c.popen is None:
+                _start(c, out_dir, env)
+        started = time.monotonic()
+        release_wall: float | None = None
+        view = _View(sc, duration, n)
+        live_view = not quiet and err.is_terminal
+        first = view.render(None, None, None, status, alive, 0.0)
+        live_cm: Any = Live(first, console=err, refresh_per_second=4) if live_view else nullcontext(_NoLive())
+        with live_cm as live:
+            last_plain = 0.0
+            while True:
+                if (o := _check(kids, interrupted)) is not None:
+                    o.t_release_wall = release_wall
+                    return o
+                o_msg = obj.peek()
+                now = time.monotonic()
+                if o_msg is not None and o_msg.phase == "run" and release_wall is None:
+                    release_wall = now
+                if release_wall is None and now - started > startup_timeout_s:
+                    return RunOutcome("failed", f"the team was not released within {startup_timeout_s:.0f} s "
+                                                "(autopilots not armed in offboard)", None)
+                if release_wall is not None and now - release_wall > run_timeout_s:
+                    return RunOutcome("failed", f"the run did not reach {duration:g} s of scenario time within "
+                                                f"{run_timeout_s:.0f} s", None, release_wall)
+                if o_msg is not None and o_msg.phase == "run" and o_msg.t_run_ns >= duration * 1e9:
+                    return RunOutcome("completed", "duration reached", None, release_wall)
+                live.update(view.render(o_msg, truth.peek(), ref.peek(), status, alive, now - started))
+                if not quiet and not err.is_terminal and now - last_plain >= 2.0:
+                    last_plain = now
+                    err.print(view.plain(o_msg, truth.peek(), ref.peek(), status), highlight=False)
+                time.sleep(0.1)
+
+
+def _check(kids: list[Child], interrupted: list[bool]) -> RunOutcome | None:
+    if interrupted[0]:
+        return RunOutcome("interrupted", "SIGINT/SIGTERM")
+    dead = [c for c in kids if c.popen is not None and not c.stopped_by_us and c.poll() is not None]
+    if dead:
+        first = next((c for c in dead if c.exit_code != 0), dead[0])
+        others = ", ".join(f"{c.name} (code {c.exit_code})" for c in dead if c is not first)
+        reason = f"{first.name} (pid {first.pid}) exited early with code {first.exit_code}"
+        return RunOutcome("failed", reason + (f"; also exited: {others}" if others else ""), first)
+    return None
+
+
+def _start(c: Child, out_dir: Path, env: Mapping[str, str]) -> None:
+    c.out_path = out_dir / "logs" / f"{c.name}.out"
+    c.err_path = out_dir / "logs" / f"{c.name}.err"
+    fo, fe = open(c.out_path, "wb"), open(c.err_path, "wb")  # noqa: SIM115 - closed in _stop_all
+    c._files = [fo, fe]
+    c.popen = subprocess.Popen(c.argv, stdin=subprocess.DEVNULL, stdout=fo, stderr=fe, env=dict(env),
+                               start_new_session=True)
+    pids = out_dir / "processes.json"
+    table = json.loads(pids.read_text()) if pids.exists() else {}
+    table[c.name] = {"pid": c.popen.pid, "argv": c.argv}
+    tmp = pids.with_suffix(".tmp")
+    tmp.write_text(json.dumps(table, indent=1))
+    tmp.replace(pids)
+
+
+def _stop_all(kids: list[Child]) -> None:
+    """Stop every started child by pid, in :data:`STOP_ORDER`, escalating SIGINT → SIGTERM → SIGKILL."""
+    for role in STOP_ORDER:
+        group = [c for c in kids if c.role == role and c.popen is not None]
+        for sig, grace in ((signal.SIGINT, _GRACE_S[0]), (signal.SIGTERM, _GRACE_S[1]), (signal.SIGKILL, 10.0)):
+            running = [c for c in group if c.poll() is None]
+            if not running:
+                break
+            for c in running:
+                c.stopped_by_us = True
+                c.signals_sent.append(sig.name)
+                _signal_group(c, sig)
+            end = time.monotonic() + grace
+            while time.monotonic() < end and any(c.poll() is None for c in running):
+                time.sleep(0.02)
+        for c in group:
+            c.stopped_by_us = True
+            if c.popen is not None and c.poll() is None:
+                c.exit_code = c.popen.wait()
+            _signal_group(c, signal.SIGKILL)  # anything the child left behind in its group
+    for c in kids:
+        for f in c._files:
+            f.close()
+
+
+def _signal_group(c: Child, sig: signal.Signals) -> None:
+    if c.popen is None:
+        return
+    try:
+        os.killpg(c.popen.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+@contextmanager
+def _interrupt_flag() -> Iterator[list[bool]]:
+    flag = [False]
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        flag[0] = True
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    root = str(Path(qmhil.__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("RUST_LOG", "error")
+    return env
+
+
+def _tcp_endpoint(ep: str) -> tuple[str, int]:
+    proto, _, addr = ep.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        raise ValueError(f"network.zenoh_router_endpoint {ep!r}: qmhil sitl needs a tcp/HOST:PORT endpoint")
+    return (host if host not in ("0.0.0.0", "") else "127.0.0.1"), int(port)
+
+
+def _port_open(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host, port)) == 0
+
+
+# ---------------------------------------------------------------------------------------------- summary
+def _summary(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, speed: float, outcome: RunOutcome,
+             wall_s: float) -> dict[str, Any]:
+    mcap = out_dir / "run.mcap"
+    metrics: dict[str, Any] = {}
+    recording: dict[str, Any] = {"path": str(mcap)}
+    try:
+        rec = read_recording(mcap)
+        metrics = summarize(rec, len(sc.vehicles), duration)
+        recording |= {"readable": True, "messages": rec.messages, "topics": len(rec.topics)}
+    except Exception as e:  # noqa: BLE001 - a broken recording is reported, not raised
+        recording |= {"readable": False, "error": f"{type(e).__name__}: {e}"}
+    processes = {}
+    for c in kids:
+        processes[c.name] = {"pid": c.pid, "exit_code": c.exit_code, "signals": c.signals_sent,
+                             "stats": c.stats()}  # fmt: skip
+    return {
+        "scenario": sc.name, "seed": sc.random_seed, **metrics,
+        "sitl": {
+            "ended": outcome.ended, "reason": outcome.reason, "speed": speed, "requested_duration_s": duration,
+            "wall_s": round(wall_s, 3), "processes_started": sum(1 for c in kids if c.popen is not None),
+            "recording": recording, "loops": _loops(processes), "processes": processes,
+        },
+    }  # fmt: skip
+
+
+def _loops(processes: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """Per process: achieved loop rate (wall and shared clock) and the share of ticks later than a period."""
+    out: dict[str, Any] = {}
+    for name, p in processes.items():
+        st = p.get("stats") or {}
+        loop = st.get("loop") or st.get("lockstep")
+        if loop:
+            out[name] = {k: loop.get(k) for k in ("rate_hz_wall", "rate_hz_sim", "late_share", "compute_us_p50",
+                                                   "compute_us_p99")}  # fmt: skip
+        elif "hil_hz_wall" in st:
+            out[name] = {"rate_hz_wall": st["hil_hz_wall"]}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- display
+class _NoLive:
+    def update(self, _renderable: Any) -> None:
+        pass
+
+
+class _View:
+    def __init__(self, sc: Scenario, duration: float, n: int) -> None:
+        self.sc = sc
+        self.duration = duration
+        self.n = n
+
+    def _header(self, o: bm.ObjectState | None, truth: bm.PlantTruth | None, ref: bm.ObjectReference | None) -> str:
+        if o is None:
+            return f"{self.sc.name}: starting"
+        t = o.t_run_ns * 1e-9
+        err = ""
+        if truth is not None and ref is not None:
+            err = f"  object error {np.linalg.norm(np.subtract(truth.object_p_W, ref.p_W)) * 100:.1f} cm"
+        rtf = f"  RTF {truth.realtime_factor:.2f}" if truth is not None and truth.realtime_factor else ""
+        slips = f"  slips {truth.slip_events}" if truth is not None else ""
+        return f"{self.sc.name} [{o.phase}] sim {t:.2f}/{self.duration:g} s{err}{rtf}{slips}"
+
+    def render(self, o: bm.ObjectState | None, truth: bm.PlantTruth | None, ref: bm.ObjectReference | None,
+               status: list[Any], alive: Any, elapsed: float) -> Group:
+        table = Table(box=None, pad_edge=False)
+        for col in ("vehicle", "agent", "control", "autopilot", "link", "|f - f_d| N", "loop Hz"):
+            table.add_column(col)
+        for i in range(self.n):
+            s: bm.AgentStatus | None = status[i].peek()
+            up = alive.is_alive("agent", i)
+            if s is None:
+                table.add_row(str(i), "up" if up else "-", "-", "-", "-", "-", "-")
+                continue
+            ferr = "-"
+            if truth is not None and i < len(truth.contact_f_e_W):
+                ferr = f"{np.linalg.norm(np.subtract(truth.contact_f_e_W[i], s.f_d_W)):.2f}"
+            link = "ok" if s.link_healthy else "LOST"
+            table.add_row(str(i), "up" if up else "DOWN", s.control, f"{s.mode}{' armed' if s.armed else ''}",
+                          f"{link} {s.link_state}", ferr, f"{s.loop.rate_hz_wall:.0f}")
+        return Group(Text(self._header(o, truth, ref) + f"  ({elapsed:.0f} s)"), table)
+
+    def plain(self, o: bm.ObjectState | None, truth: bm.PlantTruth | None, ref: bm.ObjectReference | None,
+              status: list[Any]) -> str:
+        modes = []
+        for i in range(self.n):
+            s = status[i].peek()
+            modes.append(f"{i}:{s.control}/{s.mode}" if s is not None else f"{i}:-")
+        return self._header(o, truth, ref) + "  " + " ".join(modes)

@@ -1,0 +1,158 @@
+"""The SITL run summary, computed from the run's MCAP recording (what the recorder saw on the bus).
+
+Same fields as ``qmhil run``'s ``summary.json`` (:data:`SUMMARY_KEYS`), from these bus messages (scenario
+time ``t_run`` ≥ 0 only, i.e. after the plant released the team, up to the requested duration):
+
+* object position error: ``plant/truth`` object position vs ``object/reference`` of the same instant
+  (the supervisor stamps its reference with the ``t_ns`` of the object state it used, which the plant
+  published together with the truth sample);
+* force errors: each ``vehicle/<i>/status`` (desired and estimated force) vs the newest truth sample
+  at or before it; "settled" excludes the first second and a second after every new contact;
+* friction margin, slips, contact losses, new contacts: the plant's running values in its last truth
+  sample (it tracks them over every physics step);
+* allocation: ``supervisor/allocation`` (feasibility, solve time, mass estimate).
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import make_reader
+
+from qmhil.runner.metrics import SETTLE_S
+
+__all__ = ["SUMMARY_KEYS", "SitlRecording", "read_recording", "summarize"]
+
+SUMMARY_KEYS = (
+    "duration_s", "realtime_factor", "object_pos_err_rms_m", "object_pos_err_rms_last5s_m", "object_pos_err_max_m",
+    "force_err_rms_n", "force_err_rms_settled_n", "estimator_err_rms_n", "lpf_baseline_err_rms_n", "slip_events",
+    "contact_losses", "min_friction_margin", "allocation_infeasible_ticks", "allocation_solve_us_p50",
+    "allocation_solve_us_p99", "new_contacts_s", "final_mass_estimate_kg",
+)  # fmt: skip
+
+
+@dataclass
+class SitlRecording:
+    """The messages the summary needs, by kind, in file order."""
+
+    truth: list[dict[str, Any]] = field(default_factory=list)
+    reference: list[dict[str, Any]] = field(default_factory=list)
+    allocation: list[dict[str, Any]] = field(default_factory=list)
+    status: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
+    messages: int = 0
+    topics: set[str] = field(default_factory=set)
+
+
+def read_recording(path: str | Path) -> SitlRecording:
+    """Read a SITL recording (raises on a file that is not MCAP; a file without summary is scanned)."""
+    rec = SitlRecording()
+    for topic, data in _messages(Path(path)):
+        rec.messages += 1
+        rec.topics.add(topic)
+        parts = topic.strip("/").split("/")
+        if len(parts) < 4 or parts[0] != "qmhil":
+            continue
+        rest = parts[2:]
+        if rest == ["plant", "truth"]:
+            rec.truth.append(json.loads(data))
+        elif rest == ["object", "reference"]:
+            rec.reference.append(json.loads(data))
+        elif rest == ["supervisor", "allocation"]:
+            rec.allocation.append(json.loads(data))
+        elif len(rest) == 3 and rest[0] == "vehicle" and rest[2] == "status" and rest[1].isdigit():
+            rec.status.setdefault(int(rest[1]), []).append(json.loads(data))
+    return rec
+
+
+def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = None) -> dict[str, Any]:
+    """The ``qmhil run`` summary fields from a SITL recording."""
+    end_ns = math.inf if duration_s is None else duration_s * 1e9
+    truth = sorted((m for m in rec.truth if m["phase"] == "run" and m["t_run_ns"] <= end_ns), key=lambda m: m["t_ns"])
+    by_t = {m["t_ns"]: m for m in truth}
+    t_truth = [m["t_ns"] for m in truth]
+    last = truth[-1] if truth else None
+    # object position error at the supervisor instants
+    t_pos, e_pos = [], []
+    for r in sorted(rec.reference, key=lambda m: m["t_ns"]):
+        tr = by_t.get(r["t_ns"])
+        if tr is not None:
+            t_pos.append(tr["t_run_ns"] * 1e-9)
+            e_pos.append(float(np.linalg.norm(np.subtract(tr["object_p_W"], r["p_W"]))))
+    e, t = np.asarray(e_pos), np.asarray(t_pos)
+    last5 = e[t >= t[-1] - 5.0] if len(t) else e
+    new_contacts = list(last["new_contacts_s"]) if last else []
+    f_rms, f_rms_settled, est_rms, lpf_rms = [], [], [], []
+    for i in range(n_vehicles):
+        tt, fe, ee, le = [], [], [], []
+        for s in rec.status.get(i, []):
+            if s["control"] != "active":
+                continue
+            k = bisect.bisect_right(t_truth, s["t_ns"]) - 1
+            if k < 0 or s["t_ns"] - t_truth[k] > 20_000_000:
+                continue  # before the release, or no truth sample close enough
+            tr = truth[k]
+            f_true = np.asarray(tr["contact_f_e_W"][i])
+            tt.append(tr["t_run_ns"] * 1e-9 + (s["t_ns"] - tr["t_ns"]) * 1e-9)
+            fe.append(float(np.linalg.norm(f_true - np.asarray(s["f_d_W"]))))
+            ee.append(float(np.linalg.norm(np.asarray(s["f_hat_W"]) - f_true)))
+            le.append(float(np.linalg.norm(np.asarray(s["f_lpf_W"]) - f_true)))
+        tta, fea = np.asarray(tt), np.asarray(fe)
+        mask = tta >= SETTLE_S
+        for tc in new_contacts:
+            mask &= ~((tta >= tc) & (tta < tc + SETTLE_S))
+        f_rms.append(_rms(fea))
+        f_rms_settled.append(_rms(fea[mask]))
+        est_rms.append(_rms(np.asarray(ee)))
+        lpf_rms.append(_rms(np.asarray(le)))
+    alloc = [a for a in rec.allocation if 0 <= a["t_run_ns"] <= end_ns and _released(a["t_ns"], truth)]
+    solve = np.asarray([a["solve_us"] for a in alloc])
+    out: dict[str, Any] = {
+        "duration_s": round(last["t_run_ns"] * 1e-9, 9) if last else 0.0,
+        "realtime_factor": round(float(last["realtime_factor"]), 3) if last else None,
+        "object_pos_err_rms_m": _rms(e),
+        "object_pos_err_rms_last5s_m": _rms(last5),
+        "object_pos_err_max_m": float(e.max()) if len(e) else 0.0,
+        "force_err_rms_n": f_rms,
+        "force_err_rms_settled_n": f_rms_settled,
+        "estimator_err_rms_n": est_rms,
+        "lpf_baseline_err_rms_n": lpf_rms,
+        "slip_events": int(last["slip_events"]) if last else 0,
+        "contact_losses": int(last["contact_losses"]) if last else 0,
+        "min_friction_margin": last["min_friction_margin_N"] if last else None,
+        "allocation_infeasible_ticks": sum(1 for a in alloc if not a["feasible"]),
+        "allocation_solve_us_p50": float(np.percentile(solve, 50)) if len(solve) else None,
+        "allocation_solve_us_p99": float(np.percentile(solve, 99)) if len(solve) else None,
+        "new_contacts_s": [round(x, 6) for x in new_contacts],
+        "final_mass_estimate_kg": float(alloc[-1]["m_hat_kg"]) if alloc else None,
+    }
+    return {k: _finite_or_none(out[k]) for k in SUMMARY_KEYS}
+
+
+def _released(t_ns: int, truth: list[dict[str, Any]]) -> bool:
+    return bool(truth) and t_ns >= truth[0]["t_ns"]
+
+
+def _messages(path: Path) -> Iterator[tuple[str, bytes]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            yield channel.topic, message.data
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
+
+
+def _finite_or_none(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, list):
+        return [_finite_or_none(x) for x in v]
+    return v

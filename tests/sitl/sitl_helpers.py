@@ -1,0 +1,115 @@
+"""Helpers for SITL tests: free loopback ports, the orchestrator as a child process, cleanup by pid."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import qmhil
+
+ROOT = Path(qmhil.__file__).resolve().parent.parent
+TRANSPORT = ROOT / "configs" / "transport.toml"
+
+
+def _free(port: int, kind: int) -> bool:
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_port_base(n: int, kind: int = socket.SOCK_DGRAM, rng: random.Random | None = None) -> int:
+    """A base port with ``n`` consecutive free ports of ``kind`` on 127.0.0.1."""
+    r = rng or random.Random()
+    for _ in range(200):
+        base = r.randrange(20000, 60000 - n)
+        if all(_free(base + k, kind) for k in range(n)):
+            return base
+    raise RuntimeError("no free port range found")
+
+
+def loopback_overrides(n_vehicles: int = 3) -> list[str]:
+    """``--set`` values putting every endpoint of a run on free loopback ports."""
+    tcp = free_port_base(n_vehicles + 1, socket.SOCK_STREAM)  # the router, then the simulator ports
+    udp = free_port_base(2 * n_vehicles)  # agents, then autopilots
+    return [
+        f"network.zenoh_router_endpoint=tcp/127.0.0.1:{tcp}",
+        f"network.simulator_port_base={tcp + 1}",
+        f"network.mavlink_agent_port_base={udp}",
+        f"network.mavlink_autopilot_port_base={udp + n_vehicles}",
+    ]
+
+
+def child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def start_sitl(out: Path, duration_s: float, sets: list[str], *extra: str) -> subprocess.Popen[bytes]:
+    argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(TRANSPORT), "--out", str(out), "--duration",
+            str(duration_s), "--quiet", *extra]
+    for s in sets:
+        argv += ["--set", s]
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                            env=child_env(), start_new_session=True)
+
+
+def child_pids(out: Path) -> dict[str, int]:
+    path = out / "processes.json"
+    if not path.exists():
+        return {}
+    try:
+        return {name: int(v["pid"]) for name, v in json.loads(path.read_text()).items()}
+    except (json.JSONDecodeError, KeyError):
+        return {}
+
+
+def running(pid: int) -> bool:
+    """True if ``pid`` is a live (non-zombie) process that is one of ours."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    state = stat.rsplit(")", 1)[1].split()[0]
+    return state != "Z" and b"qmhil" in cmd
+
+
+def kill_all(proc: subprocess.Popen[bytes], out: Path) -> None:
+    """Kill the orchestrator's group and every child group it recorded (test cleanup)."""
+    groups = [proc.pid, *child_pids(out).values()]
+    for pid in groups:
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    try:
+        proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        pass
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float = 120.0, poll_s: float = 0.1) -> bool:
+    """Poll ``cond`` until true (a bounded wait for an event, not a deadline under test)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(poll_s)
+    return cond()
+
+
+def log_has(out: Path, name: str, text: str) -> bool:
+    p = out / "logs" / f"{name}.err"
+    return p.exists() and text in p.read_text(errors="replace")

@@ -1,0 +1,156 @@
+"""``qmhil sitl`` end to end: the transport team as ≥ 9 OS processes over loopback Zenoh, UDP and TCP.
+
+Asserts process and protocol behaviour (everything started, messages flowed both ways on every wire,
+every child stopped by pid, a readable recording, a summary with ``qmhil run``'s fields, failures
+named), not control quality, which is still being tuned; the one tracking comparison with the
+in-process run is skipped, with its reason, when the in-process run does not give a finite error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sitl_helpers import TRANSPORT, child_pids, kill_all, log_has, loopback_overrides, running, start_sitl, wait_for
+
+from qmhil.bus import messages as bm
+from qmhil.config import load_scenario
+from qmhil.runner.inprocess import run_scenario
+from qmhil.sitl.summary import SUMMARY_KEYS, read_recording
+
+pytestmark = pytest.mark.slow
+
+DURATION_S = 2.0
+
+
+@pytest.fixture(scope="module")
+def sitl_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[int, str, Path]]:
+    out = tmp_path_factory.mktemp("sitl_run")
+    proc = start_sitl(out, DURATION_S, loopback_overrides())
+    try:
+        _, err = proc.communicate(timeout=600)
+        yield proc.returncode, err.decode(errors="replace"), out
+    finally:
+        kill_all(proc, out)
+
+
+@pytest.fixture(scope="module")
+def inprocess_summary() -> dict[str, Any]:
+    return run_scenario(load_scenario(TRANSPORT), duration_s=DURATION_S).summary
+
+
+def test_team_runs_as_processes_and_stops_cleanly(sitl_run: tuple[int, str, Path]) -> None:
+    rc, err, out = sitl_run
+    assert rc == 0, err[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    s = summary["sitl"]
+    assert s["ended"] == "completed"
+    assert s["processes_started"] >= 9
+    names = set(s["processes"])
+    assert {"router", "recorder", "plant", "supervisor"} <= names
+    assert {f"agent-{i}" for i in range(3)} | {f"px4-mock-{i}" for i in range(3)} <= names
+    for name, p in s["processes"].items():
+        assert p["exit_code"] == 0, (name, p)
+        assert "SIGKILL" not in p["signals"], name
+        assert p["stats"] is not None, f"{name} printed no stats line"
+    pids = child_pids(out)
+    assert len(pids) == s["processes_started"]
+    assert not [n for n, pid in pids.items() if running(pid)], "children left running"
+
+
+def test_summary_has_the_inprocess_fields(sitl_run: tuple[int, str, Path], inprocess_summary: dict[str, Any]) -> None:
+    _, _, out = sitl_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(inprocess_summary) <= set(summary) | {"scenario", "seed"}
+    assert set(SUMMARY_KEYS) <= set(summary)
+    assert summary["scenario"] == "transport" and summary["seed"] == 1
+    assert summary["duration_s"] == pytest.approx(DURATION_S, abs=0.02)
+    assert len(summary["force_err_rms_n"]) == 3
+    loops = summary["sitl"]["loops"]
+    for name in ("plant", "supervisor", "agent-0", "agent-1", "agent-2"):
+        assert loops[name]["rate_hz_wall"] > 0 and 0.0 <= loops[name]["late_share"] <= 1.0
+
+
+def test_messages_flowed_on_every_wire(sitl_run: tuple[int, str, Path]) -> None:
+    _, _, out = sitl_run
+    s = json.loads((out / "summary.json").read_text())["sitl"]
+    procs = s["processes"]
+    for i in range(3):
+        mock = procs[f"px4-mock-{i}"]["stats"]
+        agent = procs[f"agent-{i}"]["stats"]
+        assert mock["hil_steps"] > 0 and mock["udp_in"] > 0 and mock["udp_out"] > 0  # TCP lockstep, UDP both ways
+        assert mock["setpoints_used"] > 0 and mock["nav_state"] == "OFFBOARD" and mock["armed"]
+        assert mock["setpoints_rejected"] == 0
+        assert agent["link_state"] == "offboard_active" and agent["setpoints_refused"] == 0
+        assert agent["bad_packets"] == 0
+    plant = procs["plant"]["stats"]
+    assert plant["t_release_s"] is not None and min(plant["actuator_msgs"]) > 0
+    assert plant["arm_command_rejected"] == [0, 0, 0]
+    assert procs["recorder"]["stats"]["invalid"] == 0
+
+
+def test_recording_is_readable_and_typed(sitl_run: tuple[int, str, Path]) -> None:
+    _, _, out = sitl_run
+    rec = read_recording(out / "run.mcap")
+    team = "/qmhil/transport"
+    expected = {f"{team}/object/state", f"{team}/object/reference", f"{team}/supervisor/allocation",
+                f"{team}/plant/truth", f"{team}/_alive"}
+    for i in range(3):
+        expected |= {f"{team}/vehicle/{i}/{leaf}" for leaf in ("setpoint", "status", "ft", "arm/state", "arm/command")}
+    assert expected <= rec.topics
+    assert rec.truth and rec.reference and rec.allocation
+    for i in range(3):
+        statuses = [bm.decode(json.dumps(m), bm.AgentStatus) for m in rec.status[i]]
+        assert any(st.control == "active" and st.offboard and st.armed for st in statuses)
+    assert {m["phase"] for m in rec.truth} == {"hold", "run"}  # held still until armed, then released
+
+
+def test_tracking_close_to_inprocess(sitl_run: tuple[int, str, Path], inprocess_summary: dict[str, Any]) -> None:
+    _, _, out = sitl_run
+    ip = inprocess_summary.get("object_pos_err_rms_m")
+    if ip is None or not math.isfinite(ip):
+        pytest.skip(f"in-process object_pos_err_rms_m is {ip!r} over {DURATION_S} s: nothing to compare with")
+    sitl = json.loads((out / "summary.json").read_text())["object_pos_err_rms_m"]
+    assert sitl is not None and sitl <= 1.5 * ip + 0.01, (sitl, ip)
+
+
+def test_a_child_dying_early_fails_the_run_naming_it(tmp_path: Path) -> None:
+    proc = start_sitl(tmp_path, 60.0, loopback_overrides())
+    try:
+        assert wait_for(lambda: log_has(tmp_path, "agent-1", "waiting for the plant clock") or proc.poll() is not None)
+        os.kill(child_pids(tmp_path)["agent-1"], signal.SIGKILL)  # killed hard, as by the OOM killer
+        _, err_b = proc.communicate(timeout=300)
+        err = err_b.decode(errors="replace")
+        assert proc.returncode == 1, err[-3000:]
+        assert "agent-1" in err and "code -9" in err
+        assert "last stderr lines of agent-1" in err
+        summary = json.loads((tmp_path / "summary.json").read_text())
+        assert summary["sitl"]["ended"] == "failed" and "agent-1" in summary["sitl"]["reason"]
+        assert not [n for n, p in child_pids(tmp_path).items() if running(p)], "children left running"
+    finally:
+        kill_all(proc, tmp_path)
+
+
+def test_ctrl_c_stops_every_child_and_keeps_a_readable_recording(tmp_path: Path) -> None:
+    proc = start_sitl(tmp_path, 60.0, loopback_overrides())
+    try:
+        assert wait_for(lambda: log_has(tmp_path, "plant", "releasing the team") or proc.poll() is not None)
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGINT)  # what Ctrl-C delivers to the foreground process
+        _, err_b = proc.communicate(timeout=300)
+        assert proc.returncode == 130, err_b.decode(errors="replace")[-3000:]
+        summary = json.loads((tmp_path / "summary.json").read_text())
+        s = summary["sitl"]
+        assert s["ended"] == "interrupted" and s["recording"]["readable"]
+        assert all(p["exit_code"] == 0 for p in s["processes"].values()), s["processes"]
+        assert not [n for n, p in child_pids(tmp_path).items() if running(p)], "children left running"
+        rec = read_recording(tmp_path / "run.mcap")
+        assert rec.messages > 0 and rec.truth
+    finally:
+        kill_all(proc, tmp_path)
