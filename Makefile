@@ -17,7 +17,8 @@ venv: $(STAMP)
 run: $(STAMP)
 	$(BIN)/qmhil run configs/transport.toml --out runs/transport
 
-sitl: run
+sitl: $(STAMP)
+	$(BIN)/qmhil sitl configs/transport.toml --out runs/transport-sitl
 
 lint: $(STAMP)
 	$(BIN)/ruff check qmhil firmware_mocks tests
