@@ -178,6 +178,9 @@ class KalmanForceEstimator:
 
         P0 = np.diag([p.p0_f_N2, p.p0_fdot_N2_s2])
         kf = self._kf
+        fast = self._shared_covariance_step(state, F, Q, z_ft, z_res, n_nonfinite)
+        if fast is not None:
+            return fast
         f_new = np.empty(3)
         fdot_new = np.empty(3)
         P_new = np.empty((3, 2, 2))
@@ -216,6 +219,58 @@ class KalmanForceEstimator:
             gated_in_row=_frozen(gated_in_row),
             n_nonfinite=n_nonfinite,
             n_gated=n_gated,
+        )
+        return new_state, ForceEstimate(f_W=_frozen(f_new.copy()), fdot_W=_frozen(fdot_new.copy()))
+
+
+    def _shared_covariance_step(
+        self,
+        state: KalmanForceState,
+        F: Vec,
+        Q: Vec,
+        z_ft: Vec | None,
+        z_res: Vec | None,
+        n_nonfinite: int,
+    ) -> tuple[KalmanForceState, ForceEstimate] | None:
+        """The common case in one filterpy predict/update: the three axes share one model, one R and
+        (while no axis has been gated) one covariance, so one gain serves all three. Returns None when
+        an axis needs the per-axis path (gating, a reset, or diverged covariances)."""
+        p = self.params
+        P_all = state.P
+        # after a gated sample the axes' covariances differ, then re-converge along the same Riccati
+        # recursion: share again once they agree to 1e-9 (relative)
+        shared = np.allclose(P_all[0], P_all[1], rtol=1e-9, atol=1e-12) and np.allclose(
+            P_all[0], P_all[2], rtol=1e-9, atol=1e-12)
+        if np.any(state.gated_in_row) or not shared:
+            return None
+        kf = self._kf
+        kf.x = np.array([[state.f_W[0]], [state.fdot_W[0]]])
+        kf.P = np.array(P_all[0], dtype=float)
+        kf.predict(F=F, Q=Q)
+        X = F @ np.vstack([state.f_W, state.fdot_W])  # 2 × 3, the predicted state of every axis
+        for z, r in ((z_ft, p.r_ft_N2), (z_res, p.r_residual_N2)):
+            if z is None:
+                continue
+            innov = z - X[0]
+            s_cov = float(kf.P[0, 0]) + r
+            if p.gate_nis is not None and float(np.max(innov * innov)) / s_cov > p.gate_nis:
+                return None
+            kf.x = np.array([[X[0, 0]], [X[1, 0]]])
+            kf.update(np.array([[z[0]]]), R=r)
+            K = np.asarray(kf.K, dtype=float).reshape(2, 1)
+            X = X + K @ innov.reshape(1, 3)
+        P_axis = np.asarray(kf.P, dtype=float)
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(P_axis))):  # pragma: no cover - defensive
+            return None
+        P_axis = 0.5 * (P_axis + P_axis.T)
+        f_new, fdot_new = X[0].copy(), X[1].copy()
+        new_state = KalmanForceState(
+            f_W=_frozen(f_new),
+            fdot_W=_frozen(fdot_new),
+            P=_frozen(np.stack([P_axis, P_axis, P_axis])),
+            gated_in_row=state.gated_in_row,
+            n_nonfinite=n_nonfinite,
+            n_gated=state.n_gated,
         )
         return new_state, ForceEstimate(f_W=_frozen(f_new.copy()), fdot_W=_frozen(fdot_new.copy()))
 
