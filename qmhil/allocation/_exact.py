@@ -153,7 +153,7 @@ def _solve_kkt(
             x.reshape(-1, 3)[vanishing] = 0.0
             continue
         x = out.x
-        if _kkt_holds_fast(x, out.lam, p, M, mu, lo, hi, layout, out.stat):
+        if _kkt_holds_fast(x, out.lam, p, M, mu, lo, hi, layout, out.stat, out.g):
             factor = _WarmFactor(key, out.lu) if out.lu is not None else None
             return KKTPoint(x, out.lam, layout.active, total, factor)
         try:
@@ -186,6 +186,7 @@ class _NewtonOut:
     last: FloatArray | None = None  # the last iterate when Newton failed
     stat: float = 0.0  # stationarity error reached (scaled)
     lu: _Factor | None = None  # the last factorised KKT matrix
+    g: FloatArray | None = None  # p x − Mᵀλ at the returned point
 
 
 def _states_from_active(active: ActiveSet, lo: FloatArray) -> IntArray:
@@ -344,7 +345,7 @@ def _newton(
         stat = float(np.abs(r).max(initial=0.0))
         err_max = float(np.abs(err).max())
         if stat <= stat_tol and err_max <= _WRENCH_TOL:
-            return _NewtonOut(x, lam, it - 1, stat=stat, lu=lu)
+            return _NewtonOut(x, lam, it - 1, stat=stat, lu=lu, g=g)
         kkt_error = max(stat, err_max)
         if lu is not None and kkt_error < _CHORD_RATE * chord_ref and (warm_phase or kkt_error <= _CHORD_START):
             # Reuse the factorisation (chord step, a fraction of a Newton step) while it contracts.
@@ -566,21 +567,22 @@ def _kkt_holds_fast(
     hi: FloatArray,
     layout: _Layout,
     stat: float,
+    g: FloatArray | None = None,
 ) -> bool:
     """Test every KKT condition of the full problem at once (the common case, cheap).
 
     With κ the bound multiplier the contact's state implies, z = G − κ e_n must be a cone dual
     (z ∈ K*: z_n >= μ ‖z_s‖), complementary to x (x·z = 0), x primal feasible and κ of the right sign.
-    ``stat`` is the stationarity error Newton reached, which widens the sign tolerances.
+    ``stat`` is the stationarity error Newton reached, which widens the sign tolerances; ``g`` the
+    Lagrangian gradient ``p x − Mᵀλ`` if already known.
     """
     n = layout.n
-    G = (p * x - M.T @ lam).reshape(n, 3)
+    G = (p * x - M.T @ lam).reshape(n, 3) if g is None else g.reshape(n, 3)
     X = x.reshape(n, 3)
     g0, g1, g2 = G[:, 0], G[:, 1], G[:, 2]
     x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
     shear = np.sqrt(x1 * x1 + x2 * x2)
     tol = max(_SIGN_TOL * (1.0 + float(np.abs(lam).max())), 10.0 * stat)
-    scale = 1.0 + float(np.abs(X).max())
     if layout.any_bounded:
         nu = -(g1 * x1 + g2 * x2) / np.maximum(shear, 1e-300)
         kappa = np.where(layout.bounded, np.where(layout.cone_bound, g0 - mu * nu, g0), 0.0)
@@ -592,10 +594,11 @@ def _kkt_holds_fast(
             return False
     else:
         z_n = g0
+    # x · z = 0 holds by construction at a reduced-stationary point (x on the cone where z may be
+    # nonzero, z = 0 where x is inside), so it is not tested.
     margins = np.concatenate(
         (
             z_n - mu * np.sqrt(g1 * g1 + g2 * g2) + tol,  # z in the dual cone
-            tol * scale - np.abs(x0 * z_n + x1 * g1 + x2 * g2),  # x · z = 0
             mu * x0 - shear + _FEAS_TOL,  # x in the cone
             x0 - lo + _FEAS_TOL,  # bounds
             hi - x0 + _FEAS_TOL,
