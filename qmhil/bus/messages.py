@@ -311,10 +311,15 @@ def decode(data: bytes | bytearray | memoryview | str, cls: type[M]) -> M:
 
 
 def schema(cls: type[BusMessage]) -> dict[str, Any]:
-    """JSON Schema (draft 2020-12, as msgspec writes it) of one message type, with ``title`` set."""
-    s: dict[str, Any] = msgspec.json.schema(cls)
-    s.setdefault("title", f"qmhil.{cls.__name__}")
-    return s
+    """JSON Schema (draft 2020-12, as msgspec writes it) of one message type: the message's object at
+    the root (Foxglove wants ``"type": "object"`` there), nested structs under ``$defs``, title set."""
+    raw: dict[str, Any] = msgspec.json.schema(cls)
+    defs = dict(raw.get("$defs", {}))
+    root = dict(defs.pop(cls.__name__, raw))
+    root["title"] = f"qmhil.bus.{cls.__name__}"
+    if defs:
+        root["$defs"] = defs
+    return root
 
 
 def to_builtins(msg: BusMessage) -> dict[str, Any]:

@@ -1,10 +1,12 @@
 """``qmhil record``: every message on ``qmhil/<team>/**`` into one MCAP file (DESIGN §5).
 
-Each bus message is decoded with its schema (:data:`qmhil.bus.messages.MESSAGE_TYPES`) and written on
-the MCAP topic ``/<its key expression>`` (e.g. ``/qmhil/transport/vehicle/0/status``) with log time and
-publish time = its ``t_ns`` (the shared clock). The JSON Schemas of every message type are stored as
-MCAP metadata ``qmhil.bus.schemas``. Messages that fail validation are kept on ``/qmhil/<team>/_invalid``
-(key, error, the first bytes of the payload); liveliness changes on ``/qmhil/<team>/_alive``.
+Each bus message is validated with its schema (:data:`qmhil.bus.messages.MESSAGE_TYPES`) and written,
+with all its fields, on the MCAP topic ``/<its key expression>`` (e.g. ``/qmhil/transport/vehicle/0/status``)
+whose channel carries the message type's JSON Schema (``qmhil.bus.<Type>``); log time and publish time
+are its ``t_ns`` (the shared clock). The schemas of every kind are also stored as MCAP metadata
+``qmhil.bus.schemas``, beside the run metadata of :func:`qmhil.recording.recording_metadata`. Messages
+that fail validation are kept on ``/qmhil/<team>/_invalid`` (key, error, the first bytes of the
+payload); liveliness changes on ``/qmhil/<team>/_alive``.
 
 Stops on SIGINT/SIGTERM: drains what has arrived, then finishes the file (summary and footer).
 """
@@ -23,7 +25,8 @@ from qmhil.bus.messages import MESSAGE_TYPES, MessageError, decode, schema, to_b
 from qmhil.bus.session import Bus
 from qmhil.config import Scenario, scenario_to_dict
 from qmhil.procs.common import bus_config, emit_stats, log, stop_on_signals
-from qmhil.recording import McapRecorder
+from qmhil.recording import McapRecorder, TopicSpec
+from qmhil.recording import recording_metadata as run_metadata
 
 __all__ = ["main", "recording_metadata"]
 
@@ -31,7 +34,10 @@ _ALIVE = "@alive"
 
 
 def recording_metadata(sc: Scenario) -> dict[str, dict[str, str]]:
-    return {
+    base = run_metadata(sc, autopilot_source="scenario.autopilot (set on each mock at start; not read back)")
+    base["clock"]["log_time"] = "the message's t_ns: the plant's simulator clock, ns since the plant started"
+    base["recording"]["topics"] = "/<Zenoh key>: qmhil.bus.messages (schema per kind in qmhil.bus.schemas)"
+    return base | {
         "scenario": {"toml_as_loaded": json.dumps(scenario_to_dict(sc))},
         "qmhil": {"version": __version__, "runner": "sitl", "team": sc.team.name},
         "host": {"hostname": platform.node(), "python": platform.python_version(),
@@ -46,6 +52,7 @@ def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None) ->
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     counts: dict[str, int] = {"messages": 0, "invalid": 0, "alive_events": 0}
     last_t = 0
+    registered: set[str] = set()
     with stop_on_signals() as stop, McapRecorder(path, recording_metadata(sc)) as rec:
         with Bus(bus_config(sc, endpoint=endpoint)) as bus:
             keys = bus.keys
@@ -55,14 +62,14 @@ def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None) ->
             bus.token("recorder")
             log("recorder", f"recording {keys.all()} to {path}")
             while not stop.is_set():
-                last_t = _drain(inbox, rec, keys, counts, last_t, timeout_s=0.1)
-        last_t = _drain(inbox, rec, keys, counts, last_t, timeout_s=0.0)  # what arrived before the close
+                last_t = _drain(inbox, rec, keys, counts, last_t, 0.1, registered)
+        last_t = _drain(inbox, rec, keys, counts, last_t, 0.0, registered)  # what arrived before the close
     emit_stats("recorder", 0, {"path": str(path), **counts})
     return 0
 
 
 def _drain(inbox: queue.SimpleQueue[tuple[str, bytes]], rec: McapRecorder, keys: Any, counts: dict[str, int],
-           last_t: int, timeout_s: float) -> int:
+           last_t: int, timeout_s: float, registered: set[str]) -> int:
     try:
         item = inbox.get(timeout=timeout_s) if timeout_s > 0 else inbox.get_nowait()
     except queue.Empty:
@@ -73,14 +80,15 @@ def _drain(inbox: queue.SimpleQueue[tuple[str, bytes]], rec: McapRecorder, keys:
             counts["alive_events"] += 1
             rec.write(f"{keys.prefix}/_alive", last_t, json.loads(data))
         else:
-            last_t = _write(key, data, rec, keys, counts, last_t)
+            last_t = _write(key, data, rec, keys, counts, last_t, registered)
         try:
             item = inbox.get_nowait()
         except queue.Empty:
             return last_t
 
 
-def _write(key: str, data: bytes, rec: McapRecorder, keys: Any, counts: dict[str, int], last_t: int) -> int:
+def _write(key: str, data: bytes, rec: McapRecorder, keys: Any, counts: dict[str, int], last_t: int,
+           registered: set[str]) -> int:
     info = keys.parse(key)
     cls = MESSAGE_TYPES.get(info.kind) if info is not None else None
     try:
@@ -92,7 +100,11 @@ def _write(key: str, data: bytes, rec: McapRecorder, keys: Any, counts: dict[str
         rec.write(f"{keys.prefix}/_invalid", last_t, {"key": key, "error": str(e)[:500],
                                                       "payload": data[:500].decode("utf-8", "replace")})
         return last_t
-    t_ns = int(fields.pop("t_ns"))
+    if key not in registered:
+        rec.register(key, TopicSpec(f"qmhil.bus.{cls.__name__}", schema(cls), stamp=False,
+                                    metadata={"key": key, "schema_version": str(fields["v"])}))
+        registered.add(key)
+    t_ns = int(fields["t_ns"])
     rec.write(key, t_ns, fields)
     counts["messages"] += 1
     return max(last_t, t_ns)

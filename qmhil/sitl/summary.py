@@ -18,14 +18,13 @@ from __future__ import annotations
 import bisect
 import json
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.reader import make_reader
 
+from qmhil.recording import Recording
 from qmhil.runner.metrics import SETTLE_S
 
 __all__ = ["SUMMARY_KEYS", "SitlRecording", "read_recording", "summarize"]
@@ -48,12 +47,17 @@ class SitlRecording:
     status: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
     messages: int = 0
     topics: set[str] = field(default_factory=set)
+    closed_cleanly: bool = False
+    """The writer finished the file (summary and footer); False for a killed recorder's file."""
 
 
 def read_recording(path: str | Path) -> SitlRecording:
-    """Read a SITL recording (raises on a file that is not MCAP; a file without summary is scanned)."""
+    """Read a SITL recording (:class:`qmhil.recording.NotMcapError` if it is not MCAP; a file whose writer
+    was killed yields the messages of its complete chunks)."""
     rec = SitlRecording()
-    for topic, data in _messages(Path(path)):
+    r = Recording(path)
+    for m in r.messages():
+        topic, data = m.topic, m.data
         rec.messages += 1
         rec.topics.add(topic)
         parts = topic.strip("/").split("/")
@@ -68,6 +72,7 @@ def read_recording(path: str | Path) -> SitlRecording:
             rec.allocation.append(json.loads(data))
         elif len(rest) == 3 and rest[0] == "vehicle" and rest[2] == "status" and rest[1].isdigit():
             rec.status.setdefault(int(rest[1]), []).append(json.loads(data))
+    rec.closed_cleanly = r.scan.closed_cleanly
     return rec
 
 
@@ -137,13 +142,6 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
 
 def _released(t_ns: int, truth: list[dict[str, Any]]) -> bool:
     return bool(truth) and t_ns >= truth[0]["t_ns"]
-
-
-def _messages(path: Path) -> Iterator[tuple[str, bytes]]:
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            yield channel.topic, message.data
 
 
 def _rms(x: np.ndarray) -> float:

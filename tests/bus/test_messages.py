@@ -50,11 +50,14 @@ def test_round_trip(msg: bm.BusMessage) -> None:
 def test_every_kind_has_a_type_and_a_schema() -> None:
     assert {type(m) for m in _examples()} == set(bm.MESSAGE_TYPES.values())
     for kind, cls in bm.MESSAGE_TYPES.items():
-        s = bm.schema(cls)
-        body = s["$defs"][cls.__name__]
-        assert body["type"] == "object", kind
+        body = bm.schema(cls)
+        assert body["type"] == "object" and body["title"] == f"qmhil.bus.{cls.__name__}", kind
+        assert "$ref" not in body, kind
         assert {"v", "t_ns"} <= set(body["required"]) | set(body["properties"]), kind
         assert body["properties"]["t_ns"]["type"] == "integer"
+        for prop in body["properties"].values():  # only internal references, resolvable from the root
+            ref = prop.get("$ref")
+            assert ref is None or ref.removeprefix("#/$defs/") in body.get("$defs", {}), (kind, ref)
 
 
 def test_setpoint_carries_a_vehicle_command_unchanged() -> None:

@@ -21,6 +21,7 @@ from sitl_helpers import TRANSPORT, child_pids, kill_all, log_has, loopback_over
 
 from qmhil.bus import messages as bm
 from qmhil.config import load_scenario
+from qmhil.recording import Recording
 from qmhil.runner.inprocess import run_scenario
 from qmhil.sitl.summary import SUMMARY_KEYS, read_recording
 
@@ -109,6 +110,14 @@ def test_recording_is_readable_and_typed(sitl_run: tuple[int, str, Path]) -> Non
         statuses = [bm.decode(json.dumps(m), bm.AgentStatus) for m in rec.status[i]]
         assert any(st.control == "active" and st.offboard and st.armed for st in statuses)
     assert {m["phase"] for m in rec.truth} == {"hold", "run"}  # held still until armed, then released
+    assert rec.closed_cleanly
+    r = Recording(out / "run.mcap")
+    for _ in r.messages():
+        pass
+    names = {ch.topic: r.scan.schemas[ch.schema_id].name for ch in r.scan.channels.values()}
+    assert names[f"{team}/vehicle/0/status"] == "qmhil.bus.AgentStatus"
+    assert names[f"{team}/vehicle/2/arm/command"] == "qmhil.bus.ArmCommand"
+    assert json.loads(r.scan.metadata["qmhil.bus.schemas"]["vehicle/setpoint"])["title"] == "qmhil.bus.VehicleSetpoint"
 
 
 def test_tracking_close_to_inprocess(sitl_run: tuple[int, str, Path], inprocess_summary: dict[str, Any]) -> None:
