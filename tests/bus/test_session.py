@@ -54,12 +54,13 @@ def test_invalid_and_out_of_order_messages_are_dropped(router: tuple[Bus, str]) 
         assert wait_for(lambda: pub.put(good) and holder.received > 0)
         assert not pub.put(bm.ArmCommand(t_ns=200, vehicle=0, joint_torque_Nm=(float("nan"), 0.0)))
         assert pub.refused == 1
-        a.session.put(key, b'{"t_ns":300,"vehicle":0,"joint_torque_Nm":[null,0.0]}')
-        a.session.put(key, b"garbage")
+        rt = {"priority": zenoh.Priority.REAL_TIME, "express": True}  # same queue as the publisher: in order
+        a.session.put(key, b'{"t_ns":300,"vehicle":0,"joint_torque_Nm":[null,0.0]}', **rt)
+        a.session.put(key, b"garbage", **rt)
         pub.put(bm.ArmCommand(t_ns=50, vehicle=0, joint_torque_Nm=(9.0, 9.0)))  # older than what is held
         pub.put(bm.ArmCommand(t_ns=400, vehicle=0, joint_torque_Nm=(3.0, 4.0)))
-        assert wait_for(lambda: (m := holder.peek()) is not None and m.t_ns == 400)
-        assert holder.rejected == 2 and holder.out_of_order == 1
+        assert wait_for(lambda: holder.rejected == 2 and holder.out_of_order == 1
+                        and (m := holder.peek()) is not None and m.t_ns == 400)
         m = holder.get(400)
         assert m is not None and m.joint_torque_Nm == (3.0, 4.0)
 
