@@ -228,7 +228,7 @@ class AgentGains:
     posture_damping: float = _chk(4.0, _nonneg, "a non-negative number")
     max_tilt_rad: float = _chk(0.5, _positive, "a positive number")
     fdot_filter_hz: float = _chk(5.0, _positive, "a positive number")
-    tangent_anchor_max_m: float = _chk(0.02, _positive, "a positive number")  # ours, see nodes/supervisor
+    tangent_anchor_max_m: float = _chk(0.25, _positive, "a positive number")  # ours, see nodes/supervisor
     tangent_hold_per_s: float = _chk(0.5, _nonneg, "a non-negative number")  # ours; 0 = pure admittance (12)
 
 
