@@ -18,6 +18,7 @@ maps each key-expression kind (``"vehicle/setpoint"`` …) to its type.
 from __future__ import annotations
 
 import math
+import typing
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 import msgspec
@@ -269,26 +270,34 @@ _DECODERS: dict[type, msgspec.json.Decoder[Any]] = {}
 
 def vec(x: ArrayLike) -> Any:
     """A numpy array (or sequence) as the tuple of floats a message field holds."""
-    return tuple(float(v) for v in np.asarray(x, dtype=float).reshape(-1))
+    return tuple(np.asarray(x, dtype=float).reshape(-1).tolist())
 
 
-def validate(msg: BusMessage) -> None:
+def validate(msg: BusMessage, *, check_finite: bool = True) -> None:
     """Raise :class:`MessageError` unless every number is finite, ``v`` is current and quaternions are unit.
 
     (A vector whose components are finite but sum beyond 1.8e308 also counts as non-finite.)
+    ``check_finite=False`` skips the finiteness scan, for messages that came out of the JSON decoder:
+    JSON has no NaN or infinity and msgspec refuses numbers that overflow a float.
     """
+    cls = type(msg)
     if msg.v != SCHEMA_VERSION:
-        raise MessageError(f"{type(msg).__name__}: schema version {msg.v}, expected {SCHEMA_VERSION}")
+        raise MessageError(f"{cls.__name__}: schema version {msg.v}, expected {SCHEMA_VERSION}")
     if msg.t_ns < 0 or msg.seq < 0:
-        raise MessageError(f"{type(msg).__name__}: negative t_ns or seq")
-    for name in msg.__struct_fields__:
-        value = getattr(msg, name)
-        if not _finite(value):
-            raise MessageError(f"{type(msg).__name__}.{name}: non-finite value")
-        if name.startswith("q_") or name.endswith("_q_W_O"):
-            n = math.sqrt(sum(x * x for x in value))
-            if abs(n - 1.0) > _QUAT_TOL:
-                raise MessageError(f"{type(msg).__name__}.{name}: not a unit quaternion (norm {n:.6g})")
+        raise MessageError(f"{cls.__name__}: negative t_ns or seq")
+    plan = _PLANS.get(cls)
+    if plan is None:
+        plan = _PLANS[cls] = _plan(cls)
+    numeric, quats = plan
+    if check_finite:
+        for name in numeric:
+            if not _finite(getattr(msg, name)):
+                raise MessageError(f"{cls.__name__}.{name}: non-finite value")
+    for name in quats:
+        q = getattr(msg, name)
+        n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if not abs(n - 1.0) <= _QUAT_TOL:
+            raise MessageError(f"{cls.__name__}.{name}: not a unit quaternion (norm {n:.6g})")
 
 
 def encode(msg: BusMessage) -> bytes:
@@ -306,7 +315,7 @@ def decode(data: bytes | bytearray | memoryview | str, cls: type[M]) -> M:
         msg = dec.decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise MessageError(f"{cls.__name__}: {e}") from None
-    validate(msg)
+    validate(msg, check_finite=False)
     return msg  # type: ignore[no-any-return]
 
 
@@ -329,16 +338,43 @@ def to_builtins(msg: BusMessage) -> dict[str, Any]:
 
 
 def _finite(value: Any) -> bool:
-    if isinstance(value, float):
+    t = type(value)
+    if t is float:
         return math.isfinite(value)
-    if isinstance(value, tuple | list):
+    if t is tuple or t is list:
         try:
             return math.isfinite(sum(value))  # NaN and ±inf propagate through a sum (fast path: flat numbers)
         except TypeError:  # nested tuples, strings, None
             return all(_finite(v) for v in value)
+    if t is int or t is bool or t is str or value is None:
+        return True
     if isinstance(value, msgspec.Struct):
         return all(_finite(getattr(value, f)) for f in value.__struct_fields__)
-    return True  # int, bool, str, None
+    return True
+
+
+_PLANS: dict[type, tuple[tuple[str, ...], tuple[str, ...]]] = {}
+
+
+def _plan(cls: type) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(fields that can hold a float, quaternion fields) of a message type, from its annotations."""
+    numeric, quats = [], []
+    for f in msgspec.structs.fields(cls):
+        if f.name in ("v", "t_ns", "seq"):
+            continue
+        if _can_hold_float(f.type):
+            numeric.append(f.name)
+        if f.type == Quat:
+            quats.append(f.name)
+    return tuple(numeric), tuple(quats)
+
+
+def _can_hold_float(tp: Any) -> bool:
+    if tp is float:
+        return True
+    if isinstance(tp, type) and issubclass(tp, msgspec.Struct):
+        return True
+    return any(_can_hold_float(a) for a in typing.get_args(tp) if a is not Ellipsis)
 
 
 def _arr(x: tuple[float, ...]) -> NDArray[np.float64]:

@@ -13,15 +13,16 @@ Stops on SIGINT/SIGTERM: drains what has arrived, then finishes the file (summar
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import queue
 import time
 from pathlib import Path
-from typing import Any
 
 from qmhil import __version__
-from qmhil.bus.messages import MESSAGE_TYPES, MessageError, decode, schema, to_builtins
+from qmhil.bus.keys import TeamKeys
+from qmhil.bus.messages import MESSAGE_TYPES, BusMessage, MessageError, decode, schema, to_builtins
 from qmhil.bus.session import Bus
 from qmhil.config import Scenario, scenario_to_dict
 from qmhil.procs.common import bus_config, emit_stats, log, stop_on_signals
@@ -68,7 +69,7 @@ def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None) ->
     return 0
 
 
-def _drain(inbox: queue.SimpleQueue[tuple[str, bytes]], rec: McapRecorder, keys: Any, counts: dict[str, int],
+def _drain(inbox: queue.SimpleQueue[tuple[str, bytes]], rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
            last_t: int, timeout_s: float, registered: set[str]) -> int:
     try:
         item = inbox.get(timeout=timeout_s) if timeout_s > 0 else inbox.get_nowait()
@@ -87,10 +88,15 @@ def _drain(inbox: queue.SimpleQueue[tuple[str, bytes]], rec: McapRecorder, keys:
             return last_t
 
 
-def _write(key: str, data: bytes, rec: McapRecorder, keys: Any, counts: dict[str, int], last_t: int,
-           registered: set[str]) -> int:
+@functools.lru_cache(maxsize=4096)
+def _type_of(keys: TeamKeys, key: str) -> type[BusMessage] | None:
     info = keys.parse(key)
-    cls = MESSAGE_TYPES.get(info.kind) if info is not None else None
+    return MESSAGE_TYPES.get(info.kind) if info is not None else None
+
+
+def _write(key: str, data: bytes, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int], last_t: int,
+           registered: set[str]) -> int:
+    cls = _type_of(keys, key)
     try:
         if cls is None:
             raise MessageError(f"no schema for key {key}")
