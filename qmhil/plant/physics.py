@@ -451,6 +451,8 @@ def initial_configuration(v: VehicleConfig, qm: QMModel, target_W: Arr, normal_O
 def _quat_integrate(q: Arr, omega_B: Arr, dt: float) -> Arr:
     th = omega_B * dt
     a = float(np.linalg.norm(th))
+    if not math.isfinite(a):  # a diverged simulation propagates NaN, it does not raise
+        return np.full(4, math.nan)
     if a < 1e-12:
         dq = np.array([1.0, 0.5 * th[0], 0.5 * th[1], 0.5 * th[2]])
     else:
