@@ -6,8 +6,8 @@
 * ``friction_margins.png``: μ f_n − |f_t| per grasp (100 Hz truth) and the smallest over grasps per tick;
 * ``attitude_thrust.png``: per vehicle roll/pitch/yaw setpoint vs true attitude, and normalised thrust;
 * ``loop_timing.png``: allocation solve-time histogram (p50/p99 marked);
-* ``team_snapshots.png``: top-down strip (east right, north up) of object, bases and end-effectors at six
-  times (the paper's Fig. 4/5 top panels).
+* ``team_snapshots.png``: top-down strip (east right, north up) of object, bases, end-effectors and the
+  world's blocks at six times (the paper's Fig. 4/5 top panels).
 
 Every series is decimated as it is read (at most :data:`MAX_POINTS` points kept, evenly strided), so memory
 stays bounded for long recordings.
@@ -99,6 +99,7 @@ class _Data:
     def __init__(self) -> None:
         self.title = ""
         self.names: list[str] = []
+        self.blocks: list[tuple[list[float], list[float]]] = []  # (centre, half extents), world NED
         self.obj = Series()
         self.ref = Series()
         self.f_true: dict[int, Series] = {}
@@ -161,6 +162,8 @@ def _collect(path: str | Path) -> _Data:
     d.solve_us = [x for x in solve.v if x is not None]
     sc = scenario_of(rec.scan.metadata)
     d.names = [v.get("name", f"qm{i}") for i, v in enumerate(sc.get("vehicles", ()))]
+    d.blocks = [(b["center_W_m"], b["half_extents_m"]) for b in sc.get("environment", {}).get("blocks", ())
+                if "center_W_m" in b and "half_extents_m" in b]
     d.title = f"{sc.get('name', Path(path).stem)} (seed {sc.get('random_seed', '?')})"
     return d
 
@@ -342,7 +345,11 @@ def _fig_snapshots(d: _Data) -> Any:
     cx, cy = float(np.median(a[:, 1])), float(np.median(a[:, 0]))
     half = max(0.5, float(np.max(np.abs(a[:, 1] - cx))), float(np.max(np.abs(a[:, 0] - cy)))) + 0.2
     fig, axs = plt.subplots(1, len(idx), figsize=(2.6 * len(idx), 3.0), squeeze=False)
+    from matplotlib.patches import Rectangle
+
     for ax, k in zip(axs[0], idx, strict=True):
+        for c, h in d.blocks:
+            ax.add_patch(Rectangle((c[1] - h[1], c[0] - h[0]), 2 * h[1], 2 * h[0], color="0.15", alpha=0.8))
         f = frames[k]
         o = f.get("object")
         bases = {c.split("/")[0]: p for c, p in f.items() if c.endswith("/base")}
@@ -362,6 +369,6 @@ def _fig_snapshots(d: _Data) -> Any:
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     axs[0, 0].set_ylabel("north [m]", fontsize=8)
-    fig.suptitle(f"{d.title}: team from above (object ●, bases ■, arms)")
+    fig.suptitle(f"{d.title}: team from above (object ●, bases ■, arms; world blocks dark)")
     fig.tight_layout()
     return fig

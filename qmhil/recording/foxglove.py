@@ -15,7 +15,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from qmhil.recording.jsonschema import BOOL, INT, NUM, STR, arr, obj
 from qmhil.rotations import quat_to_rot, rot_to_quat
@@ -136,6 +135,8 @@ class TeamScene:
         return {"deletions": [], "entities": entities}
 
     def _kinematics(self, ps: Any) -> tuple[list[tuple[Any, Any]], list[tuple[Any, Any]], list[list[Any]]]:
+        import pinocchio as pin  # here, so that a recorder that only needs the schemas does not load it
+
         bases, ees, links = [], [], []
         for (qm, data, cfg, _), vs in zip(self._vehicles, ps.vehicles, strict=True):
             pin.framesForwardKinematics(qm.model, data, vs.q)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import msgspec
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -26,7 +27,7 @@ from mcap.stream_reader import breakup_chunk
 __all__ = ["NotMcapError", "Recording", "RecordedMessage", "ScanResult", "MAGIC"]
 
 MAGIC = b"\x89MCAP0\r\n"
-_FOOTER_LEN = 1 + 8 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc
+_decode = msgspec.json.Decoder().decode
 
 
 class NotMcapError(Exception):
@@ -44,7 +45,10 @@ class RecordedMessage:
 
     def decoded(self) -> Any:
         """The JSON payload (``null`` for a non-finite float)."""
-        return json.loads(self.data)
+        try:
+            return _decode(self.data)
+        except msgspec.DecodeError:  # e.g. a NaN literal from another writer: the lenient stdlib parser
+            return json.loads(self.data)
 
 
 @dataclass
