@@ -123,6 +123,8 @@ def _add_process_commands(sub: Any) -> None:
     pl.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     pl.add_argument("--duration", type=float, help="stop after this much scenario time (default: run until stopped)")
     pl.add_argument("--connect", help=connect_help)
+    pl.add_argument("--no-node-lockstep", action="store_true",
+                    help="do not wait for the supervisor's and agents' answers at each instant (free-running nodes)")
     rc = common("record", "record every bus message of the team into one MCAP file")
     rc.add_argument("--out", required=True, help="MCAP file to write")
     rc.add_argument("--connect", help=connect_help)
@@ -131,6 +133,8 @@ def _add_process_commands(sub: Any) -> None:
     st.add_argument("--duration", type=float, help="scenario seconds after the release (default: the scenario's)")
     st.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     st.add_argument("--quiet", action="store_true", help="no live display, no summary print")
+    st.add_argument("--no-node-lockstep", action="store_true",
+                    help="supervisor and agents free-run against the paced clock (the plant waits for autopilots only)")
 
 
 def _dispatch_process(args: argparse.Namespace) -> int:
@@ -150,7 +154,8 @@ def _dispatch_process(args: argparse.Namespace) -> int:
     if args.command == "plant":
         from qmhil.procs import plant
 
-        return plant.main(sc, speed=args.speed, duration_s=args.duration, endpoint=args.connect)
+        return plant.main(sc, speed=args.speed, duration_s=args.duration, endpoint=args.connect,
+                          node_lockstep=not args.no_node_lockstep)
     if args.command == "record":
         from qmhil.procs import recorder
 
@@ -159,7 +164,7 @@ def _dispatch_process(args: argparse.Namespace) -> int:
         from qmhil.sitl import orchestrator
 
         return orchestrator.main(sc, set_args=args.set, out=args.out, duration_s=args.duration, speed=args.speed,
-                                 quiet=args.quiet)
+                                 quiet=args.quiet, node_lockstep=not args.no_node_lockstep)
     raise AssertionError(args.command)
 
 

@@ -73,6 +73,12 @@ DEFAULT_TTL_S: dict[str, float] = {
 """Age (shared clock) beyond which a message of each kind is stale, s."""
 
 
+TX_QUEUE_BATCHES = {"real_time": 16, "interactive_high": 4, "data_high": 16, "data": 16, "data_low": 8}
+"""Zenoh transmit queue sizes (batches, at most 16) per priority; Zenoh's defaults are 2 each."""
+DROP_WAIT_US = 20_000
+"""How long a full transmit queue may hold a DROP message before dropping it (Zenoh's default: 1 ms)."""
+
+
 @dataclass(frozen=True)
 class Qos:
     priority: zenoh.Priority
@@ -124,6 +130,11 @@ def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     if cfg.lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", str(int(cfg.lease_ms)))
+    # Express messages go one per batch: give bursts (the plant publishes 2N + 2 at once) room in the
+    # queues, and ride out a few ms without CPU before dropping (still DROP: a publisher never blocks).
+    for prio, batches in TX_QUEUE_BATCHES.items():
+        conf.insert_json5(f"transport/link/tx/queue/size/{prio}", str(batches))
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop", str(DROP_WAIT_US))
     return conf
 
 

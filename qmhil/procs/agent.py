@@ -79,7 +79,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     remote = (net.host, net.mavlink_autopilot_port_base + vehicle)
     wake = Wakeup()
     n_joints = len(sc.vehicles[vehicle].links)
-    counters = {"stale_inputs": 0, "ticks_wait": 0, "ticks_hold": 0, "udp_in": 0, "udp_out": 0, "land_requests": 0}
+    counters = {"stale_inputs": 0, "ticks_wait": 0, "ticks_hold": 0, "udp_in": 0, "udp_out": 0, "land_requests": 0,
+                "reanswers": 0}
     try:
         with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus:
             k = bus.keys
@@ -98,6 +99,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             land_requested = False
             next_due: int | None = None
             now = 0
+            last_tick_ns, last_cue_seq = -1, -1
+            last_cmd: bm.ArmCommand | None = None
             while not stop.is_set():
                 readable, _, _ = select.select([udp.fileno(), wake.fileno()], [], [], 0.1)
                 if wake.fileno() in readable:
@@ -110,8 +113,16 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                     counters["udp_in"] += 1
                     link.receive(d, now)
                 arm_latest = arm_in.peek()
-                if arm_latest is None or (next_due is not None and arm_latest.t_ns < next_due):
+                if arm_latest is None:
                     continue
+                if arm_latest.t_ns == last_tick_ns and arm_latest.seq != last_cue_seq and last_cmd is not None:
+                    cmd_out.put(last_cmd)  # the plant repeated its cue: our answer was lost, repeat it
+                    last_cue_seq = arm_latest.seq
+                    counters["reanswers"] += 1
+                    continue
+                if next_due is not None and arm_latest.t_ns < next_due:
+                    continue
+                last_tick_ns, last_cue_seq = arm_latest.t_ns, arm_latest.seq
                 c0 = time.perf_counter_ns()
                 now = arm_latest.t_ns
                 due = now if next_due is None else next_due
@@ -156,13 +167,15 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                                 log(role, f"t={now * 1e-9:.3f}: inputs stale for {held * 1e-9:.2f} s, landing")
                 if out is not None:
                     link.send_attitude_target(now, out.q_d_WB, float(out.thrust_norm))
-                    cmd_out.put(bm.ArmCommand(t_ns=now, vehicle=vehicle, joint_torque_Nm=vec(out.joint_torque_Nm)))
-                for d in link.outbox():
+                for d in link.outbox():  # the setpoint leaves before the arm command (the plant's lockstep cue)
                     try:
                         udp.sendto(d, remote)
                         counters["udp_out"] += 1
                     except (ConnectionRefusedError, BlockingIOError):
                         pass
+                if out is not None:
+                    last_cmd = bm.ArmCommand(t_ns=now, vehicle=vehicle, joint_torque_Nm=vec(out.joint_torque_Nm))
+                    cmd_out.put(last_cmd)
                 meter.tick(due, now, time.perf_counter_ns() - c0)
                 if meter.ticks % p.status_every == 0:
                     status_out.put(_status(vehicle, now, control, f_d, link, tel, out, state, counters, meter))

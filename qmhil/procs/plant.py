@@ -14,6 +14,12 @@ Start: the team begins grasping the object in a trimmed hover (the same initial 
 armed in its actuator messages, then releases it (``phase = "run"``); scenario time ``t_run_ns`` counts
 from the release.
 
+Node lockstep (default on): the plant also waits, at each instant it publishes, for the supervisor's
+allocation report and every engaged agent's arm command stamped with that instant, so the companion
+computers never fall behind the simulated world however loaded the machine is (PX4's lockstep, carried
+to the bus nodes); the order within an instant is the in-process runner's (supervisor, agents,
+autopilots, physics). Off: the nodes free-run against the paced clock.
+
 Zenoh: ``vehicle/<i>/ft`` and ``vehicle/<i>/arm/state`` at ``rates.agent_hz``; ``object/state`` (mocap)
 and ``plant/truth`` (for the recorder) at ``rates.supervisor_hz``, at the same instants. Joint torques come
 from ``vehicle/<i>/arm/command``; a missing, stale or malformed command leaves that arm unpowered.
@@ -24,8 +30,10 @@ from __future__ import annotations
 import math
 import select
 import socket
+import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +52,8 @@ from qmhil.sitl.hil import StreamFramer, armed, hil_messages, motor_commands
 __all__ = ["ContactLog", "initial_plant_state", "main"]
 
 _SIM_COMPID = 51
+REPUBLISH_S = 0.05
+"""Node lockstep: wall time after which an unanswered cue (object state, arm state) is sent again."""
 _MAX_NEW_CONTACTS = 1000
 
 
@@ -83,6 +93,70 @@ class ContactLog:
         self._env = bool(ps.env_in_contact)
 
 
+class NodeSync:
+    """Lockstep of the bus nodes: which instant each supervisor/agent has answered, and waiting for it.
+
+    A node is *engaged* once it has answered any instant; :meth:`wait` returns when every engaged node of
+    a role has answered instant ``t_ns`` (or later), or after the timeout, which disengages the late
+    ones until they answer again (a dead node stalls the plant once, not every tick).
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self._cond = threading.Condition()
+        self._seen: dict[tuple[str, int], int] = {}
+        self._engaged: set[tuple[str, int]] = set()
+        self.waits = 0
+        self.republished = 0
+        self.timeouts: dict[str, int] = {}
+
+    def answer(self, role: str, i: int) -> Any:
+        def on(msg: bm.BusMessage) -> None:
+            with self._cond:
+                node = (role, i)
+                self._seen[node] = max(self._seen.get(node, -1), msg.t_ns)
+                self._engaged.add(node)
+                self._cond.notify_all()
+
+        return on
+
+    def wait(self, role: str, t_ns: int, stop: threading.Event,
+             republish: Callable[[list[int]], None] | None = None) -> list[str]:
+        """Wait for every engaged ``role`` node to answer ``t_ns``; the names of those that did not.
+
+        Every :data:`REPUBLISH_S` without an answer, ``republish(indices)`` sends the cue again (a DROP
+        topic may lose a message; the nodes answer a repeated cue with their last answer).
+        """
+        start = time.monotonic()
+        end = start + self.timeout_s
+        next_cue = start + REPUBLISH_S
+        with self._cond:
+            self.waits += 1
+            while True:
+                late = [n for n in self._engaged if n[0] == role and self._seen.get(n, -1) < t_ns]
+                if not late or stop.is_set():
+                    return []
+                now = time.monotonic()
+                if republish is not None and now >= next_cue:
+                    self.republished += len(late)
+                    self._cond.release()
+                    try:
+                        republish([n[1] for n in late])
+                    finally:
+                        self._cond.acquire()
+                    next_cue = now + REPUBLISH_S
+                left = end - time.monotonic()
+                if left <= 0:
+                    for n in late:
+                        self._engaged.discard(n)
+                        name = f"{n[0]}-{n[1]}"
+                        self.timeouts[name] = self.timeouts.get(name, 0) + 1
+                        log("plant", f"lockstep: {name} did not answer t = {t_ns * 1e-9:.3f} s within "
+                                     f"{self.timeout_s:g} s; not waiting for it until it answers again")
+                    return [f"{n[0]}-{n[1]}" for n in late]
+                self._cond.wait(min(left, REPUBLISH_S))
+
+
 @dataclass
 class _Autopilot:
     index: int
@@ -105,8 +179,12 @@ class _Pubs:
 
 
 def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = None,
-         endpoint: str | None = None) -> int:
-    """Run the plant until SIGINT/SIGTERM (or ``duration_s`` of scenario time after the release)."""
+         endpoint: str | None = None, node_lockstep: bool = True, node_timeout_s: float = 1.0) -> int:
+    """Run the plant until SIGINT/SIGTERM (or ``duration_s`` of scenario time after the release).
+
+    ``node_lockstep``: also wait, at each instant it publishes, for the supervisor's report and every
+    engaged agent's arm command of that instant (at most ``node_timeout_s`` of wall time each).
+    """
     if not speed > 0:
         raise ValueError("speed must be positive")
     sc = scenario
@@ -117,13 +195,17 @@ def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = N
         try:
             with Bus(bus_config(sc, endpoint=endpoint)) as bus:
                 k = bus.keys
+                sync = NodeSync(node_timeout_s) if node_lockstep else None
                 pubs = _Pubs(
                     ft=[bus.publisher(k.ft(i), bm.FtSample) for i in range(n)],
                     arm=[bus.publisher(k.arm_state(i), bm.ArmState) for i in range(n)],
                     obj=bus.publisher(k.object_state(), bm.ObjectState),
                     truth=bus.publisher(k.plant_truth(), bm.PlantTruth),
-                    arm_cmd=[bus.latest(k.arm_command(i), bm.ArmCommand) for i in range(n)],
+                    arm_cmd=[bus.latest(k.arm_command(i), bm.ArmCommand,
+                                        on_update=sync.answer("agent", i) if sync else None) for i in range(n)],
                 )
+                if sync is not None:
+                    bus.latest(k.allocation(), bm.AllocationReport, on_update=sync.answer("supervisor", 0))
                 bus.token("plant")
                 log("plant", f"simulator ports {net.simulator_port_base}..{net.simulator_port_base + n - 1}, "
                              f"waiting for {n} autopilots")
@@ -132,7 +214,7 @@ def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = N
                     emit_stats("plant", 0, {"stopped": "before autopilots connected"})
                     return 0
                 log("plant", "all autopilots connected; holding the team until every autopilot is armed")
-                stats = _run(sc, aps, pubs, stop, speed, duration_s)
+                stats = _run(sc, aps, pubs, stop, speed, duration_s, sync)
                 emit_stats("plant", 0, stats)
                 return 0
         except PlantError as e:
@@ -144,7 +226,7 @@ def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = N
 
 
 def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event, speed: float,
-         duration_s: float | None) -> dict[str, Any]:
+         duration_s: float | None, sync: NodeSync | None) -> dict[str, Any]:
     plant = Plant(sc)
     rng = np.random.default_rng(sc.random_seed)
     ps = initial_plant_state(sc, plant)
@@ -170,14 +252,58 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
     mocap: Any = None
     while not stop.is_set():
         c0 = time.perf_counter_ns()
+        node_wait_ns = 0
         due_hil, due_ag, due_sup = t >= next_hil, t >= next_ag, t >= next_sup
         if due_hil or due_ag or due_sup:
+            if due_hil and not _state_finite(ps):
+                raise PlantError(f"physics diverged: non-finite state at t_run = {ps.t_ns * 1e-9:.3f} s "
+                                 f"(vehicles {_nonfinite_vehicles(ps)}, object finite: "
+                                 f"{bool(np.all(np.isfinite(ps.object.p_W)))})")
             sensors, mocap = plant.sense(ps, rng)
+        t_run = ps.t_ns
+        if due_sup:
+            next_sup += sup_ns
+            rtf = (t_run / (time.monotonic_ns() - wall_release)) if wall_release and t_run else 0.0
+            pubs.truth.put(_truth(t, phase, ps, metrics, rtf, meter.stats()))
+            obj_msg = bm.ObjectState(t_ns=t, t_run_ns=t_run, phase=phase, p_W=vec(mocap.p_W), v_W=vec(mocap.v_W),
+                                     q_W_O=vec(mocap.q_WO / np.linalg.norm(mocap.q_WO)), omega_W=vec(mocap.omega_W))
+            pubs.obj.put(obj_msg)
+            if sync is not None:
+                w0 = time.perf_counter_ns()
+                sync.wait("supervisor", t, stop, _reput(pubs.obj, obj_msg))
+                node_wait_ns += time.perf_counter_ns() - w0
+        if due_ag:
+            next_ag += ag_ns
+            cues = [(bm.FtSample(t_ns=t, vehicle=i, f_S=vec(s.ft_S)),
+                     bm.ArmState(t_ns=t, vehicle=i, theta_rad=vec(s.theta), theta_dot_rad_s=vec(s.theta_dot)))
+                    for i, s in enumerate(sensors)]  # fmt: skip
+
+            def cue(indices: list[int], cues: list[tuple[bm.FtSample, bm.ArmState]] = cues) -> None:
+                for i in indices:
+                    pubs.ft[i].put(cues[i][0])
+                    pubs.arm[i].put(cues[i][1])  # the arm state is the agent's tick cue: after the F/T
+
+            cue(list(range(n)))
+            if sync is not None:
+                w0 = time.perf_counter_ns()
+                sync.wait("agent", t, stop, cue)
+                node_wait_ns += time.perf_counter_ns() - w0
+        for i in range(n):
+            cmd = pubs.arm_cmd[i].get(t)
+            if cmd is not None and cmd.vehicle == i and len(cmd.joint_torque_Nm) == m_arm[i]:
+                torque[i, : m_arm[i]] = cmd.joint_torque_Nm
+            else:
+                torque[i, :] = 0.0
+                stale_torque[i] += phase == "run"
         wait_ns = 0
         if due_hil:
             next_hil += hil_ns
             for ap in aps:
-                data = b"".join(ap.codec.encode(m, t) for m in hil_messages(ap.codec.mav, t, sensors[ap.index]))
+                try:
+                    data = b"".join(ap.codec.encode(m, t) for m in hil_messages(ap.codec.mav, t, sensors[ap.index]))
+                except (struct.error, OverflowError, ValueError) as e:  # a state beyond the wire's ranges
+                    raise PlantError(f"vehicle {ap.index}: state not representable in HIL messages at "
+                                     f"t_run = {ps.t_ns * 1e-9:.3f} s ({e})") from None
                 _send(ap, data)
             w0 = time.perf_counter_ns()
             if not _await_actuators(aps, t // 1000, motor, stop):
@@ -187,33 +313,13 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
             if phase == "hold" and all(ap.armed for ap in aps):
                 phase, t_release, wall_release = "run", t, time.monotonic_ns()
                 log("plant", f"all autopilots armed at t = {t * 1e-9:.3f} s: releasing the team")
-        t_run = ps.t_ns
-        if due_ag:
-            next_ag += ag_ns
-            for i, s in enumerate(sensors):
-                pubs.ft[i].put(bm.FtSample(t_ns=t, vehicle=i, f_S=vec(s.ft_S)))
-                pubs.arm[i].put(bm.ArmState(t_ns=t, vehicle=i, theta_rad=vec(s.theta),
-                                            theta_dot_rad_s=vec(s.theta_dot)))
-        if due_sup:
-            next_sup += sup_ns
-            rtf = (t_run / (time.monotonic_ns() - wall_release)) if wall_release and t_run else 0.0
-            pubs.truth.put(_truth(t, phase, ps, metrics, rtf, meter.stats()))
-            pubs.obj.put(bm.ObjectState(t_ns=t, t_run_ns=t_run, phase=phase, p_W=vec(mocap.p_W), v_W=vec(mocap.v_W),
-                                        q_W_O=vec(mocap.q_WO / np.linalg.norm(mocap.q_WO)),
-                                        omega_W=vec(mocap.omega_W)))
-        for i in range(n):
-            cmd = pubs.arm_cmd[i].get(t)
-            if cmd is not None and cmd.vehicle == i and len(cmd.joint_torque_Nm) == m_arm[i]:
-                torque[i, : m_arm[i]] = cmd.joint_torque_Nm
-            else:
-                torque[i, :] = 0.0
-                stale_torque[i] += phase == "run"
         if phase == "run":
             ps = plant.step(ps, motor, torque)
             metrics.on_plant(ps)
         t += dt_ns
         if due_hil:
-            meter.tick(t - dt_ns, int((time.monotonic_ns() - wall0) * speed), time.perf_counter_ns() - c0 - wait_ns)
+            busy_ns = time.perf_counter_ns() - c0 - wait_ns - node_wait_ns
+            meter.tick(t - dt_ns, int((time.monotonic_ns() - wall0) * speed), busy_ns)
             ahead_ns = int(t / speed) - (time.monotonic_ns() - wall0)
             if ahead_ns > 0:
                 time.sleep(ahead_ns * 1e-9)
@@ -234,8 +340,25 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
         "actuator_msgs": [ap.actuator_msgs for ap in aps],
         "stale_arm_command_steps": stale_torque,
         "arm_command_rejected": [h.rejected for h in pubs.arm_cmd],
+        "node_lockstep": None if sync is None else {"waits": sync.waits, "republished": sync.republished,
+                                                    "timeouts": sync.timeouts},
         "slip_events": ps.slip_events,
     }
+
+
+def _reput(pub: TypedPublisher[Any], msg: Any) -> Callable[[list[int]], None]:
+    return lambda _late: None if pub.put(msg) else None
+
+
+def _state_finite(ps: PlantState) -> bool:
+    o = ps.object
+    if not (np.all(np.isfinite(o.p_W)) and np.all(np.isfinite(o.v_W)) and np.all(np.isfinite(o.q_WO))):
+        return False
+    return not _nonfinite_vehicles(ps)
+
+
+def _nonfinite_vehicles(ps: PlantState) -> list[int]:
+    return [i for i, v in enumerate(ps.vehicles) if not (np.all(np.isfinite(v.q)) and np.all(np.isfinite(v.v)))]
 
 
 def _truth(t: int, phase: bm.Phase, ps: PlantState, metrics: ContactLog, rtf: float,

@@ -55,13 +55,23 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
         bus.token("supervisor")
         log("supervisor", f"{n} vehicles, {sc.rates.supervisor_hz:g} Hz; waiting for object/state")
         next_due: int | None = None
+        last_tick_ns, last_cue_seq, reanswers = -1, -1, 0
+        last_report: bm.AllocationReport | None = None
         while not stop.is_set():
             if not wake.wait(0.1):
                 continue
             wake.clear()
             o = obj_in.peek()
-            if o is None or (next_due is not None and o.t_ns < next_due):
+            if o is None:
                 continue
+            if o.t_ns == last_tick_ns and o.seq != last_cue_seq and last_report is not None:
+                alloc_out.put(last_report)  # the plant repeated its cue: our answer was lost, repeat it
+                last_cue_seq = o.seq
+                reanswers += 1
+                continue
+            if next_due is not None and o.t_ns < next_due:
+                continue
+            last_tick_ns, last_cue_seq = o.t_ns, o.seq
             c0 = time.perf_counter_ns()
             due = o.t_ns if next_due is None else next_due
             next_due = due + period_ns
@@ -78,15 +88,17 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
                                            a_W=vec(ref.a_W), q_W_O=vec(ref.q_W_O / np.linalg.norm(ref.q_W_O)),
                                            omega_W=vec(ref.omega_W)))  # fmt: skip
             meter.tick(due, o.t_ns, time.perf_counter_ns() - c0)
-            alloc_out.put(bm.AllocationReport(
+            last_report = bm.AllocationReport(
                 t_ns=o.t_ns, t_run_ns=o.t_run_ns, feasible=bool(alloc.feasible), status=str(alloc.status),
                 residual=float(alloc.residual), solve_us=float(solve_us), wrench_W=vec(wrench),
                 m_hat_kg=float(state.behavior.m_hat), forces_W=tuple(vec(f) for f in alloc.forces_W),
                 friction_margin_N=vec(alloc.friction_margin),
                 agents_alive=tuple(sorted(agents.alive("agent"))), loop=meter.stats(),
-            ))  # fmt: skip
+            )  # fmt: skip
+            alloc_out.put(last_report)
     emit_stats("supervisor", 0, {"loop": meter.as_dict(), "agents_lost": lost_agents,
                                  "setpoints_refused": sum(p.refused for p in sp_out),
-                                 "reports_refused": alloc_out.refused, "object_rejected": obj_in.rejected})
+                                 "reports_refused": alloc_out.refused, "object_rejected": obj_in.rejected,
+                                 "reanswers": reanswers})
     return 0
 

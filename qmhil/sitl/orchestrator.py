@@ -46,6 +46,8 @@ from qmhil.sitl.summary import read_recording, summarize
 __all__ = ["Child", "RunOutcome", "main", "child_commands"]
 
 STOP_ORDER = ("supervisor", "agent", "plant", "px4-mock", "recorder", "router")
+_CAUSE_ORDER = ("router", "plant", "recorder", "supervisor", "agent", "px4-mock")
+"""When several children die together, the first failed one in this order is named as the cause."""
 _GRACE_S = (5.0, 3.0)  # after SIGINT, after SIGTERM (then SIGKILL)
 
 
@@ -101,7 +103,7 @@ class RunOutcome:
 
 
 def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_dir: Path, speed: float,
-                   python: str = sys.executable) -> list[Child]:
+                   python: str = sys.executable, node_lockstep: bool = True) -> list[Child]:
     """The processes of a SITL run, in start order."""
     base = [python, "-m", "qmhil.cli"]
     sets = [a for s in set_args for a in ("--set", s)]
@@ -109,7 +111,8 @@ def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_di
     kids = [
         Child("router", "router", base + ["router", scenario_path, *sets]),
         Child("recorder", "recorder", base + ["record", scenario_path, *sets, "--out", str(out_dir / "run.mcap")]),
-        Child("plant", "plant", base + ["plant", scenario_path, *sets, "--speed", repr(speed)]),
+        Child("plant", "plant", base + ["plant", scenario_path, *sets, "--speed", repr(speed)]
+              + ([] if node_lockstep else ["--no-node-lockstep"])),
     ]
     kids += [Child(f"px4-mock-{i}", "px4-mock",
                    [python, "-m", "qmhil.sitl.px4_sitl", scenario_path, "--instance", str(i), *sets])
@@ -122,7 +125,7 @@ def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_di
 
 def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Path | None = None,
          duration_s: float | None = None, speed: float = 1.0, quiet: bool = False,
-         startup_timeout_s: float = 120.0, run_timeout_s: float | None = None) -> int:
+         startup_timeout_s: float = 120.0, run_timeout_s: float | None = None, node_lockstep: bool = True) -> int:
     """Run ``scenario`` (loaded from ``scenario.source`` with ``set_args`` overrides) as processes."""
     sc = scenario
     if not sc.source:
@@ -136,7 +139,7 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
     for stale in (mcap, out_dir / "processes.json", out_dir / "summary.json"):
         stale.unlink(missing_ok=True)
     err = Console(stderr=True)
-    kids = child_commands(sc, sc.source, list(set_args or []), out_dir, speed)
+    kids = child_commands(sc, sc.source, list(set_args or []), out_dir, speed, node_lockstep=node_lockstep)
     timeout = run_timeout_s if run_timeout_s is not None else 60.0 + 30.0 * duration / speed
     wall0 = time.monotonic()
     with _interrupt_flag() as interrupted:
@@ -234,13 +237,24 @@ def _run(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, startu
 def _check(kids: list[Child], interrupted: list[bool]) -> RunOutcome | None:
     if interrupted[0]:
         return RunOutcome("interrupted", "SIGINT/SIGTERM")
-    dead = [c for c in kids if c.popen is not None and not c.stopped_by_us and c.poll() is not None]
-    if dead:
-        first = next((c for c in dead if c.exit_code != 0), dead[0])
-        others = ", ".join(f"{c.name} (code {c.exit_code})" for c in dead if c is not first)
-        reason = f"{first.name} (pid {first.pid}) exited early with code {first.exit_code}"
-        return RunOutcome("failed", reason + (f"; also exited: {others}" if others else ""), first)
-    return None
+    if not _dead(kids):
+        return None
+    # one death often takes others with it (the plant gone → its autopilots' connections reset): let
+    # them finish dying, then name the likeliest cause, the most upstream failed process
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        time.sleep(0.05)
+        _ = [c.poll() for c in kids]
+    dead = _dead(kids)
+    failed = [c for c in dead if c.exit_code != 0] or dead
+    first = min(failed, key=lambda c: _CAUSE_ORDER.index(c.role))
+    others = ", ".join(f"{c.name} (code {c.exit_code})" for c in dead if c is not first)
+    reason = f"{first.name} (pid {first.pid}) exited early with code {first.exit_code}"
+    return RunOutcome("failed", reason + (f"; also exited: {others}" if others else ""), first)
+
+
+def _dead(kids: list[Child]) -> list[Child]:
+    return [c for c in kids if c.popen is not None and not c.stopped_by_us and c.poll() is not None]
 
 
 def _start(c: Child, out_dir: Path, env: Mapping[str, str]) -> None:
@@ -349,6 +363,7 @@ def _summary(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, sp
         "scenario": sc.name, "seed": sc.random_seed, **metrics,
         "sitl": {
             "ended": outcome.ended, "reason": outcome.reason, "speed": speed, "requested_duration_s": duration,
+            "node_lockstep": "--no-node-lockstep" not in next(c for c in kids if c.role == "plant").argv,
             "wall_s": round(wall_s, 3), "processes_started": sum(1 for c in kids if c.popen is not None),
             "recording": recording, "loops": _loops(processes), "processes": processes,
         },

@@ -94,10 +94,13 @@ def _loop(mock: Px4Mock, sim: socket.socket, api: socket.socket, api_remote: tup
     while not stop.is_set():
         readable, _, _ = select.select(socks, [], [], 0.2)
         now_ns = mock.estimate.t_ns if mock.estimate is not None else 0
-        for s in readable:
+        # MAVLink first: a setpoint that arrived with the next HIL_SENSOR is in force for that step
+        for s in sorted(readable, key=lambda r: r is sim):
             if s is sim:
                 try:
                     data = sim.recv(65536)
+                except ConnectionResetError:
+                    data = b""  # the simulator closed with our last reply unread: it ended the session too
                 except OSError as e:
                     log(name, f"simulator connection lost: {e}")
                     return 3

@@ -1,0 +1,66 @@
+"""The plant's side of PX4's simulator protocol, without sockets: HIL encoding, framing, divergence checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+
+import numpy as np
+from sitl_helpers import TRANSPORT
+
+from firmware_mocks.px4 import Px4Mock
+from qmhil.config import load_scenario
+from qmhil.link.codec import MavCodec
+from qmhil.link.codec import mavlink as M
+from qmhil.plant import Plant
+from qmhil.procs.plant import _nonfinite_vehicles, _state_finite, initial_plant_state
+from qmhil.sitl.hil import StreamFramer, armed, hil_messages, motor_commands
+from qmhil.sitl.px4_sitl import mock_config
+
+
+def test_hil_round_trip_through_the_mock_in_lockstep() -> None:
+    sc = load_scenario(TRANSPORT)
+    plant = Plant(sc)
+    ps = initial_plant_state(sc, plant)
+    sensors, _ = plant.sense(ps, np.random.default_rng(0))
+    mock = Px4Mock(mock_config(sc, 0))
+    sim = MavCodec(1, 51)
+    framer = StreamFramer(MavCodec(1, 51))
+    rng = random.Random(3)
+    replies = []
+    for k in range(1, 26):
+        t = k * 4_000_000
+        stream = b"".join(sim.encode(m, t) for m in hil_messages(sim.mav, t, sensors[0]))
+        i = 0
+        while i < len(stream):  # TCP may cut the stream anywhere
+            n = rng.randint(1, 60)
+            mock.receive_sim(stream[i : i + n])
+            i += n
+        for ep, d in mock.outbox():
+            if ep == "sim":
+                cut = rng.randint(0, len(d))
+                replies += framer.feed(d[:cut]) + framer.feed(d[cut:])
+    acts = [m for m in replies if m.get_msgId() == M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS]
+    assert [a.time_usec for a in acts] == [k * 4000 for k in range(1, 26)]
+    assert not armed(acts[-1]) and np.all(motor_commands(acts[-1]) == 0.0)
+    est = mock.estimate
+    assert est is not None
+    np.testing.assert_allclose(est.p_WB, sensors[0].p_WB, atol=0.02)  # 1e-7 deg ≈ 1.1 cm on the wire
+    np.testing.assert_allclose(est.q_WB, sensors[0].q_WB, atol=1e-6)
+
+
+def test_motor_commands_are_clipped_and_finite() -> None:
+    class Msg:
+        controls = [float("nan"), 1.5, -0.2, 0.4] + [0.0] * 12
+
+    np.testing.assert_array_equal(motor_commands(Msg()), [0.0, 1.0, 0.0, 0.4])
+
+
+def test_divergence_is_detected() -> None:
+    sc = load_scenario(TRANSPORT)
+    plant = Plant(sc)
+    ps = initial_plant_state(sc, plant)
+    assert _state_finite(ps) and _nonfinite_vehicles(ps) == []
+    v1 = dataclasses.replace(ps.vehicles[1], q=np.full_like(ps.vehicles[1].q, np.nan))
+    bad = dataclasses.replace(ps, vehicles=(ps.vehicles[0], v1, ps.vehicles[2]))
+    assert not _state_finite(bad) and _nonfinite_vehicles(bad) == [1]
