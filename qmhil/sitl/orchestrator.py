@@ -291,14 +291,15 @@ def _stop_all(kids: list[Child]) -> None:
             c.stopped_by_us = True
             if c.popen is not None and c.poll() is None:
                 c.exit_code = c.popen.wait()
-            _signal_group(c, signal.SIGKILL)  # anything the child left behind in its group
     for c in kids:
         for f in c._files:
             f.close()
 
 
 def _signal_group(c: Child, sig: signal.Signals) -> None:
-    if c.popen is None:
+    """Signal the child's process group (its own session); only while the child is unreaped, so its
+    pid (= the group id) cannot have been reused."""
+    if c.popen is None or c.popen.returncode is not None:
         return
     try:
         os.killpg(c.popen.pid, sig)

@@ -88,12 +88,14 @@ def running(pid: int) -> bool:
 
 def kill_all(proc: subprocess.Popen[bytes], out: Path) -> None:
     """Kill the orchestrator's group and every child group it recorded (test cleanup)."""
-    groups = [proc.pid, *child_pids(out).values()]
-    for pid in groups:
-        try:
-            os.killpg(pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+    if proc.poll() is None:  # unreaped: its pid (= its group id) is still ours
+        os.killpg(proc.pid, signal.SIGKILL)
+    for pid in child_pids(out).values():
+        if running(pid):  # a live qmhil process with the recorded pid: one the orchestrator left behind
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
     try:
         proc.communicate(timeout=30)
     except subprocess.TimeoutExpired:
