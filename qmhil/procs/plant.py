@@ -248,6 +248,7 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
     wall_release: int | None = None
     t_release: int | None = None
     waits_us: list[float] = []
+    round_trip_us: dict[str, list[float]] = {"supervisor": [], "agent": []}
     sensors: Any = None
     mocap: Any = None
     while not stop.is_set():
@@ -271,7 +272,9 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
             if sync is not None:
                 w0 = time.perf_counter_ns()
                 sync.wait("supervisor", t, stop, _reput(pubs.obj, obj_msg))
-                node_wait_ns += time.perf_counter_ns() - w0
+                dw = time.perf_counter_ns() - w0
+                node_wait_ns += dw
+                round_trip_us["supervisor"].append(dw * 1e-3)
         if due_ag:
             next_ag += ag_ns
             cues = [(bm.FtSample(t_ns=t, vehicle=i, f_S=vec(s.ft_S)),
@@ -287,7 +290,9 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
             if sync is not None:
                 w0 = time.perf_counter_ns()
                 sync.wait("agent", t, stop, cue)
-                node_wait_ns += time.perf_counter_ns() - w0
+                dw = time.perf_counter_ns() - w0
+                node_wait_ns += dw
+                round_trip_us["agent"].append(dw * 1e-3)
         for i in range(n):
             cmd = pubs.arm_cmd[i].get(t)
             if cmd is not None and cmd.vehicle == i and len(cmd.joint_torque_Nm) == m_arm[i]:
@@ -335,15 +340,22 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
         "realtime_factor": (ps.t_ns * 1e-9 / wall) if wall > 0 else None,
         "physics_hz_wall": (ps.t_ns / dt_ns / wall) if wall > 0 else None,
         "lockstep": meter.as_dict(),
-        "lockstep_wait_us_p50": float(np.percentile(waits_us, 50)) if waits_us else None,
-        "lockstep_wait_us_p99": float(np.percentile(waits_us, 99)) if waits_us else None,
+        "lockstep_wait_us_p50": _pct(waits_us, 50),
+        "lockstep_wait_us_p99": _pct(waits_us, 99),
         "actuator_msgs": [ap.actuator_msgs for ap in aps],
         "stale_arm_command_steps": stale_torque,
         "arm_command_rejected": [h.rejected for h in pubs.arm_cmd],
-        "node_lockstep": None if sync is None else {"waits": sync.waits, "republished": sync.republished,
-                                                    "timeouts": sync.timeouts},
+        "node_lockstep": None if sync is None else {
+            "waits": sync.waits, "republished": sync.republished, "timeouts": sync.timeouts,
+            # cue published → every node's answer received (Zenoh both ways + the nodes' compute), µs
+            "round_trip_us": {role: {"p50": _pct(v, 50), "p99": _pct(v, 99)} for role, v in round_trip_us.items()},
+        },
         "slip_events": ps.slip_events,
     }
+
+
+def _pct(x: list[float], q: float) -> float | None:
+    return float(np.percentile(x, q)) if x else None
 
 
 def _reput(pub: TypedPublisher[Any], msg: Any) -> Callable[[list[int]], None]:

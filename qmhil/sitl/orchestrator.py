@@ -366,9 +366,21 @@ def _summary(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, sp
             "ended": outcome.ended, "reason": outcome.reason, "speed": speed, "requested_duration_s": duration,
             "node_lockstep": "--no-node-lockstep" not in next(c for c in kids if c.role == "plant").argv,
             "wall_s": round(wall_s, 3), "processes_started": sum(1 for c in kids if c.popen is not None),
-            "recording": recording, "loops": _loops(processes), "processes": processes,
+            "recording": recording, "loops": _loops(processes), "latency_us": _latency(processes),
+            "processes": processes,
         },
     }  # fmt: skip
+
+
+def _latency(processes: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """Round trips the plant measured (wall clock, µs): HIL lockstep to the autopilots, and the bus cues
+    (sensor data out → the node's answer in) to the agents and the supervisor."""
+    st = (processes.get("plant") or {}).get("stats") or {}
+    out: dict[str, Any] = {"plant_autopilots_hil": {"p50": st.get("lockstep_wait_us_p50"),
+                                                    "p99": st.get("lockstep_wait_us_p99")}}
+    for role, v in ((st.get("node_lockstep") or {}).get("round_trip_us") or {}).items():
+        out[f"plant_{role}s_bus" if role == "agent" else f"plant_{role}_bus"] = v
+    return out
 
 
 def _loops(processes: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:

@@ -76,6 +76,11 @@ def test_summary_has_the_inprocess_fields(sitl_run: tuple[int, str, Path], inpro
     loops = summary["sitl"]["loops"]
     for name in ("plant", "supervisor", "agent-0", "agent-1", "agent-2"):
         assert loops[name]["rate_hz_wall"] > 0 and 0.0 <= loops[name]["late_share"] <= 1.0
+    for name in ("agent-0", "agent-1", "agent-2", "supervisor"):  # node lockstep: (almost) no tick skipped
+        assert loops[name]["late_share"] < 0.05, (name, loops[name])
+    lat = summary["sitl"]["latency_us"]
+    for path in ("plant_autopilots_hil", "plant_agents_bus", "plant_supervisor_bus"):
+        assert lat[path]["p50"] > 0 and lat[path]["p99"] >= lat[path]["p50"]
 
 
 def test_messages_flowed_on_every_wire(sitl_run: tuple[int, str, Path]) -> None:
