@@ -239,8 +239,8 @@ class KalmanForceEstimator:
         P_all = state.P
         # after a gated sample the axes' covariances differ, then re-converge along the same Riccati
         # recursion: share again once they agree to 1e-9 (relative)
-        shared = np.allclose(P_all[0], P_all[1], rtol=1e-9, atol=1e-12) and np.allclose(
-            P_all[0], P_all[2], rtol=1e-9, atol=1e-12)
+        tol = 1e-12 + 1e-9 * float(np.abs(P_all[0]).max())
+        shared = float(np.abs(P_all[1:] - P_all[0]).max()) <= tol
         if np.any(state.gated_in_row) or not shared:
             return None
         kf = self._kf

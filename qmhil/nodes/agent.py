@@ -8,6 +8,7 @@ stale or non-finite input never reaches an actuator: the agent then holds its la
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -95,4 +96,4 @@ class AgentLogic:
 def _finite(tm: Telemetry, cmd: VehicleCommand) -> bool:
     arrays = (tm.q_WB, tm.omega_B, tm.p_WB, tm.v_WB, tm.theta, tm.theta_dot, cmd.f_e_d_W, cmd.p_o_W, cmd.v_o_W,
               cmd.a_o_W, cmd.n_W, cmd.p_ref_W, cmd.v_ref_W)
-    return all(bool(np.all(np.isfinite(a))) for a in arrays) and bool(np.isfinite(cmd.yaw_d_rad))
+    return bool(np.isfinite(np.concatenate(arrays)).all()) and math.isfinite(cmd.yaw_d_rad)
