@@ -118,6 +118,7 @@ class QMForceController:
         self.rotors: RotorLayout = rotor_layout(vehicle.rotors)
         self.thrust_max_N = 4.0 * self.rotors.max_thrust_N
         self.n_arm = self.qm.n_arm
+        self._torque_limits = np.array([lk.torque_limit_Nm for lk in vehicle.links])
         # σ_max: the best manipulability over a grid of arm postures (level base)
         self.sigma_max = self._sigma_max()
 
@@ -222,8 +223,7 @@ class QMForceController:
         f_E = B.T @ f_hat_W
         tau_E = d.M_E @ r_ddot + d.C_E_rdot - f_E
         tau_joint = tau_E[3:] + d.J_com_r[:, 3:].T @ tau_L
-        lims = np.array([lk.torque_limit_Nm for lk in self.vehicle.links])
-        tau_joint = np.clip(tau_joint, -lims, lims)
+        tau_joint = np.clip(tau_joint, -self._torque_limits, self._torque_limits)
         new = ControllerState(p_e_d, int_e_f, lpf, np.asarray(sp.f_e_d_W, dtype=float), fdot_d,
                               phi_dot.copy(), phi_ddot, thrust, st.d_nom_W)
         out = ControllerOutput(rot_to_quat(R_d), thrust_norm, thrust, tau_joint, e_f, d.p_e_W, p_e_d, sigma,
