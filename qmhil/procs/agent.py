@@ -12,9 +12,10 @@ Clock: the shared clock of the device messages (SITL: the plant's). A tick is du
 that clock; it runs when an arm-state sample at or past the due time arrives (so the agent never
 outruns the plant, and a stopped plant stops the agent's heartbeats too).
 
-Safety (DESIGN §6): every input must be fresh (its TTL on the shared clock) and valid. If one is not,
-the agent holds its last safe output (``control = "hold"``); after ``hold_before_land_s`` it asks the
-autopilot to land (``"land"``). It never re-enters offboard on its own (the link goes LOST).
+Safety (DESIGN §6): every input must be fresh (its TTL on the shared clock) and valid, and the
+supervisor's liveliness token present (once seen). If not, the agent holds its last safe output
+(``control = "hold"``); after ``hold_before_land_s`` it asks the autopilot to land (``"land"``). It
+never re-enters offboard on its own (the link goes LOST).
 """
 
 from __future__ import annotations
@@ -89,6 +90,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify())
             cmd_out = bus.publisher(k.arm_command(vehicle), bm.ArmCommand)
             status_out = bus.publisher(k.status(vehicle), bm.AgentStatus)
+            sup_watch = bus.watch_liveliness("supervisor")
+            sup_seen = False
             bus.token("agent", vehicle)
             log(role, f"MAVLink udp {udp.getsockname()[1]} -> {remote[1]}; waiting for the plant clock")
             state: AgentState | None = None
@@ -132,6 +135,10 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                 link.tick(now)
                 tel = link.telemetry(now)
                 sp, ft, arm = sp_in.get(now), ft_in.get(now), arm_in.get(now)
+                if sup_watch.is_alive("supervisor"):
+                    sup_seen = True
+                elif sup_seen:
+                    sp = None  # its liveliness token is gone: do not wait for the setpoint's TTL
                 fresh_tel = _fresh(tel.attitude_ns, now, p.telemetry_ttl_s) and _fresh(tel.position_ns, now,
                                                                                        p.telemetry_ttl_s)
                 ok = sp is not None and ft is not None and arm is not None and fresh_tel
