@@ -76,7 +76,7 @@ from firmware_mocks.px4_params import (
     decode_param_value,
     encode_param_value,
 )
-from qmhil.link.codec import MavCodec, SigningConfig, mavlink
+from qmhil.link.codec import MavCodec, SigningConfig, complete_frames_prefix, mavlink
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, custom_mode
 
 __all__ = [
@@ -459,7 +459,7 @@ class Px4Mock:
     def receive_sim(self, data: bytes, now_ns: int | None = None) -> None:
         """Bytes from the simulator (TCP stream). Lockstep: each HIL_SENSOR runs the mock once."""
         buf = self._sim_pending + bytes(data)
-        cut = _last_complete_frame_end(buf)
+        cut = complete_frames_prefix(buf)
         self._sim_pending = buf[cut:]
         if len(self._sim_pending) > 4096:  # garbage that never completes
             self._sim_pending = b""
@@ -1184,27 +1184,3 @@ def _param_name(raw: bytes | str) -> str:
 
 def _with_curve(r: Rotor, frac: float) -> Rotor:
     return replace(r, thrust_curve_quadratic_frac=frac)
-
-
-def _last_complete_frame_end(buf: bytes) -> int:
-    """Length of the prefix of a byte stream that holds only complete frames (or junk)."""
-    i, n, end = 0, len(buf), 0
-    while i < n:
-        b = buf[i]
-        if b == 0xFD:
-            if n - i < 3:
-                break
-            length = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
-        elif b == 0xFE:
-            if n - i < 2:
-                break
-            length = 8 + buf[i + 1]
-        else:
-            i += 1
-            end = i
-            continue
-        if n - i < length:
-            break
-        i += length
-        end = i
-    return end

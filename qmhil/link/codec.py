@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 __all__ = [
+    "complete_frames_prefix",
     "CodecStats",
     "MavCodec",
     "SigningConfig",
@@ -241,3 +242,28 @@ class MavCodec:
         setattr(self.stats, counter, getattr(self.stats, counter) + 1)
         key = reason if reason is not None else counter
         self.stats.by_reason[key] = self.stats.by_reason.get(key, 0) + 1
+
+
+def complete_frames_prefix(buf: bytes) -> int:
+    """Length of the prefix of a MAVLink byte stream (TCP) that holds only complete frames and junk between
+    them; the rest is an incomplete frame to keep for the next read."""
+    i, n, end = 0, len(buf), 0
+    while i < n:
+        b = buf[i]
+        if b == 0xFD:
+            if n - i < 3:
+                break
+            length = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
+        elif b == 0xFE:
+            if n - i < 2:
+                break
+            length = 8 + buf[i + 1]
+        else:
+            i += 1
+            end = i
+            continue
+        if n - i < length:
+            break
+        i += length
+        end = i
+    return end

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MetricsAccumulator", "SETTLE_S", "TOPICS"]
+__all__ = ["MetricsAccumulator", "SETTLE_S", "TOPICS", "finite_or_none", "rms"]
 
 SETTLE_S = 1.0  # force errors are "settled" this long after the start and after each new contact
 
@@ -91,17 +91,17 @@ class MetricsAccumulator:
             mask = tt >= SETTLE_S
             for tc in self.new_contact_t:
                 mask &= ~((tt >= tc) & (tt < tc + SETTLE_S))
-            f_rms.append(_rms(ee))
-            f_rms_settled.append(_rms(ee[mask]))
-            est_rms.append(_rms(_np(self.est_err[i])))
-            lpf_rms.append(_rms(_np(self.lpf_err[i])))
+            f_rms.append(rms(ee))
+            f_rms_settled.append(rms(ee[mask]))
+            est_rms.append(rms(_np(self.est_err[i])))
+            lpf_rms.append(rms(_np(self.lpf_err[i])))
         solve = _np(self.solve_us)
         wall = self.wall_s
         out = {
             "duration_s": round(duration_s, 9),
             "realtime_factor": round(duration_s / wall, 3) if wall is not None and wall > 0 else None,
-            "object_pos_err_rms_m": _rms(e),
-            "object_pos_err_rms_last5s_m": _rms(last5),
+            "object_pos_err_rms_m": rms(e),
+            "object_pos_err_rms_last5s_m": rms(last5),
             "object_pos_err_max_m": float(e.max()) if len(e) else 0.0,
             "force_err_rms_n": f_rms,
             "force_err_rms_settled_n": f_rms_settled,
@@ -116,7 +116,7 @@ class MetricsAccumulator:
             "new_contacts_s": [round(x, 6) for x in self.new_contact_t],
             "final_mass_estimate_kg": self.m_hat[-1] if self.m_hat else None,
         }
-        return {k: _finite_or_none(v) for k, v in out.items()}
+        return {k: finite_or_none(v) for k, v in out.items()}
 
     # ------------------------------------------------------------------------------------- per topic
     def ensure_vehicles(self, n: int) -> None:
@@ -171,13 +171,13 @@ def _np(a: array[float]) -> np.ndarray:
     return np.frombuffer(a, dtype=np.float64) if len(a) else np.zeros(0)
 
 
-def _rms(x: np.ndarray) -> float:
+def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
 
 
-def _finite_or_none(v: Any) -> Any:
+def finite_or_none(v: Any) -> Any:
     if isinstance(v, float) and not math.isfinite(v):
         return None
     if isinstance(v, list):
-        return [_finite_or_none(x) for x in v]
+        return [finite_or_none(x) for x in v]
     return v

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from qmhil.link.codec import MavCodec, mavlink
+from qmhil.link.codec import MavCodec, complete_frames_prefix, mavlink
 from qmhil.plant.physics import VehicleSensors
 
 __all__ = ["HOME", "StreamFramer", "armed", "hil_messages", "motor_commands"]
@@ -74,32 +74,8 @@ class StreamFramer:
 
     def feed(self, data: bytes) -> list[Any]:
         buf = self._buf + bytes(data)
-        cut = _complete_prefix(buf)
+        cut = complete_frames_prefix(buf)
         self._buf = buf[cut:]
         if len(self._buf) > self._max:
             self._buf = b""  # junk that never completes a frame
         return self.codec.decode_datagram(buf[:cut]) if cut else []
-
-
-def _complete_prefix(buf: bytes) -> int:
-    """Length of the prefix of ``buf`` that holds only complete frames (and junk between them)."""
-    i, n, end = 0, len(buf), 0
-    while i < n:
-        b = buf[i]
-        if b == 0xFD:
-            if n - i < 3:
-                break
-            length = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
-        elif b == 0xFE:
-            if n - i < 2:
-                break
-            length = 8 + buf[i + 1]
-        else:
-            i += 1
-            end = i
-            continue
-        if n - i < length:
-            break
-        i += length
-        end = i
-    return end

@@ -135,6 +135,10 @@ def _loop(mock: Px4Mock, sim: socket.socket, api: socket.socket, api_remote: tup
                     gcs.sendto(d, gcs_remote)
             except (ConnectionRefusedError, BlockingIOError):
                 pass  # nobody listening on the UDP peer yet (ICMP unreachable): like PX4, keep going
+            except (BrokenPipeError, ConnectionResetError):
+                if ep == "sim":  # the simulator ended the session while our reply was in flight
+                    log(name, "simulator closed the connection: stopping")
+                    return 0
             except OSError as e:
                 if ep == "sim":
                     log(name, f"simulator connection lost: {e}")

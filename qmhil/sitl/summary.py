@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from qmhil.recording import Recording
-from qmhil.runner.metrics import SETTLE_S
+from qmhil.runner.metrics import SETTLE_S, finite_or_none, rms
 
 __all__ = ["SUMMARY_KEYS", "SitlRecording", "read_recording", "summarize"]
 
@@ -112,17 +112,17 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
         mask = tta >= SETTLE_S
         for tc in new_contacts:
             mask &= ~((tta >= tc) & (tta < tc + SETTLE_S))
-        f_rms.append(_rms(fea))
-        f_rms_settled.append(_rms(fea[mask]))
-        est_rms.append(_rms(np.asarray(ee)))
-        lpf_rms.append(_rms(np.asarray(le)))
+        f_rms.append(rms(fea))
+        f_rms_settled.append(rms(fea[mask]))
+        est_rms.append(rms(np.asarray(ee)))
+        lpf_rms.append(rms(np.asarray(le)))
     alloc = [a for a in rec.allocation if 0 <= a["t_run_ns"] <= end_ns and _released(a["t_ns"], truth)]
     solve = np.asarray([a["solve_us"] for a in alloc])
     out: dict[str, Any] = {
         "duration_s": round(last["t_run_ns"] * 1e-9, 9) if last else 0.0,
         "realtime_factor": round(float(last["realtime_factor"]), 3) if last else None,
-        "object_pos_err_rms_m": _rms(e),
-        "object_pos_err_rms_last5s_m": _rms(last5),
+        "object_pos_err_rms_m": rms(e),
+        "object_pos_err_rms_last5s_m": rms(last5),
         "object_pos_err_max_m": float(e.max()) if len(e) else 0.0,
         "force_err_rms_n": f_rms,
         "force_err_rms_settled_n": f_rms_settled,
@@ -137,20 +137,10 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
         "new_contacts_s": [round(x, 6) for x in new_contacts],
         "final_mass_estimate_kg": float(alloc[-1]["m_hat_kg"]) if alloc else None,
     }
-    return {k: _finite_or_none(out[k]) for k in SUMMARY_KEYS}
+    return {k: finite_or_none(out[k]) for k in SUMMARY_KEYS}
 
 
 def _released(t_ns: int, truth: list[dict[str, Any]]) -> bool:
     return bool(truth) and t_ns >= truth[0]["t_ns"]
 
 
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
-
-
-def _finite_or_none(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, list):
-        return [_finite_or_none(x) for x in v]
-    return v
