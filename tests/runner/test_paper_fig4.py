@@ -1,0 +1,17 @@
+"""Paper Fig. 4 reproduction (closed loop, in process): the pushed object meets the block and the team keeps
+its contact forces. Slip events and the KF-vs-LPF ratio are reported in the summary, not asserted: they are
+not yet where the issue wants them (see the issue note)."""
+
+from pathlib import Path
+
+from qmhil.config import load_scenario
+from qmhil.runner.inprocess import run_scenario
+
+FIG4 = Path(__file__).resolve().parents[2] / "configs" / "paper_fig4.toml"
+
+
+def test_contact_happens_and_force_error_stays_bounded():
+    s = run_scenario(load_scenario(FIG4)).summary
+    assert s["new_contacts_s"] and 2.0 <= s["new_contacts_s"][0] <= 3.0  # the block, around 2.5 s
+    assert s["contact_losses"] == 0
+    assert max(s["force_err_rms_settled_n"]) <= 0.3
