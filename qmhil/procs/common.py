@@ -32,8 +32,12 @@ STATS_PREFIX = "QMHIL_STATS "
 
 
 @contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """An event set by SIGINT/SIGTERM while the block runs (previous handlers restored after)."""
+def stop_on_signals(restore: bool = False) -> Iterator[threading.Event]:
+    """An event set by SIGINT/SIGTERM while the block runs.
+
+    A process main keeps the handler after the block (``restore=False``): a stop signal that arrives while
+    the process is already winding down (closing files, printing its stats line) must not turn into a
+    KeyboardInterrupt and a death by signal. ``restore=True`` puts the previous handlers back."""
     stop = threading.Event()
 
     def handler(signum: int, frame: FrameType | None) -> None:
@@ -43,8 +47,9 @@ def stop_on_signals() -> Iterator[threading.Event]:
     try:
         yield stop
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+        if restore:
+            for s, h in old.items():
+                signal.signal(s, h)
 
 
 def bus_config(sc: Scenario, mode: Mode | None = None, endpoint: str | None = None) -> BusConfig:
