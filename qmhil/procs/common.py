@@ -35,9 +35,10 @@ STATS_PREFIX = "QMHIL_STATS "
 def stop_on_signals(restore: bool = False) -> Iterator[threading.Event]:
     """An event set by SIGINT/SIGTERM while the block runs.
 
-    A process main keeps the handler after the block (``restore=False``): a stop signal that arrives while
-    the process is already winding down (closing files, printing its stats line) must not turn into a
-    KeyboardInterrupt and a death by signal. ``restore=True`` puts the previous handlers back."""
+    A process main ignores further stop signals after the block (``restore=False``): one that arrives while
+    the process is already winding down (closing files, printing its stats line, interpreter shutdown, where
+    CPython resets Python-level handlers to the default) must not turn into a death by signal; SIGKILL still
+    ends a hung wind-down. ``restore=True`` puts the previous handlers back."""
     stop = threading.Event()
 
     def handler(signum: int, frame: FrameType | None) -> None:
@@ -47,9 +48,8 @@ def stop_on_signals(restore: bool = False) -> Iterator[threading.Event]:
     try:
         yield stop
     finally:
-        if restore:
-            for s, h in old.items():
-                signal.signal(s, h)
+        for s, h in old.items():
+            signal.signal(s, h if restore else signal.SIG_IGN)
 
 
 def bus_config(sc: Scenario, mode: Mode | None = None, endpoint: str | None = None) -> BusConfig:
