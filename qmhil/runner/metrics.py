@@ -25,7 +25,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MetricsAccumulator", "SETTLE_S", "TOPICS", "finite_or_none", "rms"]
+__all__ = [
+    "MetricsAccumulator",
+    "SETTLE_S",
+    "TOPICS",
+    "finite_or_none",
+    "force_error_fields",
+    "object_error_fields",
+    "rms",
+    "solve_time_fields",
+]
 
 SETTLE_S = 1.0  # force errors are "settled" this long after the start and after each new contact
 
@@ -83,36 +92,19 @@ class MetricsAccumulator:
 
     def summary(self) -> dict[str, Any]:
         duration_s = (self.last_tick_ns or 0) * 1e-9
-        e, t = _np(self.pos_err), _np(self.t_pos)
-        last5 = e[t >= t[-1] - 5.0] if len(t) else e
-        f_rms, f_rms_settled, est_rms, lpf_rms = [], [], [], []
-        for i in range(self.n):
-            tt, ee = _np(self.f_t[i]), _np(self.f_err[i])
-            mask = tt >= SETTLE_S
-            for tc in self.new_contact_t:
-                mask &= ~((tt >= tc) & (tt < tc + SETTLE_S))
-            f_rms.append(rms(ee))
-            f_rms_settled.append(rms(ee[mask]))
-            est_rms.append(rms(_np(self.est_err[i])))
-            lpf_rms.append(rms(_np(self.lpf_err[i])))
-        solve = _np(self.solve_us)
+        per_vehicle = [(_np(self.f_t[i]), _np(self.f_err[i]), _np(self.est_err[i]), _np(self.lpf_err[i]))
+                       for i in range(self.n)]
         wall = self.wall_s
         out = {
             "duration_s": round(duration_s, 9),
             "realtime_factor": round(duration_s / wall, 3) if wall is not None and wall > 0 else None,
-            "object_pos_err_rms_m": rms(e),
-            "object_pos_err_rms_last5s_m": rms(last5),
-            "object_pos_err_max_m": float(e.max()) if len(e) else 0.0,
-            "force_err_rms_n": f_rms,
-            "force_err_rms_settled_n": f_rms_settled,
-            "estimator_err_rms_n": est_rms,
-            "lpf_baseline_err_rms_n": lpf_rms,
+            **object_error_fields(_np(self.pos_err), _np(self.t_pos)),
+            **force_error_fields(per_vehicle, self.new_contact_t),
             "slip_events": int(self.slip_events),
             "contact_losses": int(self.contact_losses),
             "min_friction_margin": float(self.min_margin) if math.isfinite(self.min_margin) else None,
             "allocation_infeasible_ticks": int(self.infeasible),
-            "allocation_solve_us_p50": float(np.percentile(solve, 50)) if len(solve) else None,
-            "allocation_solve_us_p99": float(np.percentile(solve, 99)) if len(solve) else None,
+            **solve_time_fields(_np(self.solve_us)),
             "new_contacts_s": [round(x, 6) for x in self.new_contact_t],
             "final_mass_estimate_kg": self.m_hat[-1] if self.m_hat else None,
         }
@@ -170,6 +162,40 @@ def _num(x: Any) -> float:
 def _np(a: array[float]) -> np.ndarray:
     return np.frombuffer(a, dtype=np.float64) if len(a) else np.zeros(0)
 
+
+
+def object_error_fields(e: np.ndarray, t_s: np.ndarray) -> dict[str, float]:
+    """Object tracking error |p_o − p_o^d| sampled at ``t_s``: RMS, RMS over the last 5 s, max."""
+    last5 = e[t_s >= t_s[-1] - 5.0] if len(t_s) else e
+    return {
+        "object_pos_err_rms_m": rms(e),
+        "object_pos_err_rms_last5s_m": rms(last5),
+        "object_pos_err_max_m": float(e.max()) if len(e) else 0.0,
+    }
+
+
+def force_error_fields(per_vehicle: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+                       new_contacts_s: list[float]) -> dict[str, list[float]]:
+    """Per vehicle (t_s, |f_true − f_d|, |f_hat − f_true|, |f_lpf − f_true|): RMS force error, the same
+    without the first SETTLE_S of the run and of each new contact, and the two estimators' RMS errors."""
+    f_rms, f_rms_settled, est_rms, lpf_rms = [], [], [], []
+    for tt, fe, ee, le in per_vehicle:
+        mask = tt >= SETTLE_S
+        for tc in new_contacts_s:
+            mask &= ~((tt >= tc) & (tt < tc + SETTLE_S))
+        f_rms.append(rms(fe))
+        f_rms_settled.append(rms(fe[mask]))
+        est_rms.append(rms(ee))
+        lpf_rms.append(rms(le))
+    return {"force_err_rms_n": f_rms, "force_err_rms_settled_n": f_rms_settled, "estimator_err_rms_n": est_rms,
+            "lpf_baseline_err_rms_n": lpf_rms}
+
+
+def solve_time_fields(solve_us: np.ndarray) -> dict[str, float | None]:
+    return {
+        "allocation_solve_us_p50": float(np.percentile(solve_us, 50)) if len(solve_us) else None,
+        "allocation_solve_us_p99": float(np.percentile(solve_us, 99)) if len(solve_us) else None,
+    }
 
 def rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0

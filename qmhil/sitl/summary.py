@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from qmhil.recording import Recording
-from qmhil.runner.metrics import SETTLE_S, finite_or_none, rms
+from qmhil.runner.metrics import finite_or_none, force_error_fields, object_error_fields, solve_time_fields
 
 __all__ = ["SUMMARY_KEYS", "SitlRecording", "read_recording", "summarize"]
 
@@ -90,10 +90,8 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
         if tr is not None:
             t_pos.append(tr["t_run_ns"] * 1e-9)
             e_pos.append(float(np.linalg.norm(np.subtract(tr["object_p_W"], r["p_W"]))))
-    e, t = np.asarray(e_pos), np.asarray(t_pos)
-    last5 = e[t >= t[-1] - 5.0] if len(t) else e
     new_contacts = list(last["new_contacts_s"]) if last else []
-    f_rms, f_rms_settled, est_rms, lpf_rms = [], [], [], []
+    per_vehicle = []
     for i in range(n_vehicles):
         tt, fe, ee, le = [], [], [], []
         for s in rec.status.get(i, []):
@@ -108,32 +106,19 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
             fe.append(float(np.linalg.norm(f_true - np.asarray(s["f_d_W"]))))
             ee.append(float(np.linalg.norm(np.asarray(s["f_hat_W"]) - f_true)))
             le.append(float(np.linalg.norm(np.asarray(s["f_lpf_W"]) - f_true)))
-        tta, fea = np.asarray(tt), np.asarray(fe)
-        mask = tta >= SETTLE_S
-        for tc in new_contacts:
-            mask &= ~((tta >= tc) & (tta < tc + SETTLE_S))
-        f_rms.append(rms(fea))
-        f_rms_settled.append(rms(fea[mask]))
-        est_rms.append(rms(np.asarray(ee)))
-        lpf_rms.append(rms(np.asarray(le)))
+        per_vehicle.append((np.asarray(tt), np.asarray(fe), np.asarray(ee), np.asarray(le)))
     alloc = [a for a in rec.allocation if 0 <= a["t_run_ns"] <= end_ns and _released(a["t_ns"], truth)]
     solve = np.asarray([a["solve_us"] for a in alloc])
     out: dict[str, Any] = {
         "duration_s": round(last["t_run_ns"] * 1e-9, 9) if last else 0.0,
         "realtime_factor": round(float(last["realtime_factor"]), 3) if last else None,
-        "object_pos_err_rms_m": rms(e),
-        "object_pos_err_rms_last5s_m": rms(last5),
-        "object_pos_err_max_m": float(e.max()) if len(e) else 0.0,
-        "force_err_rms_n": f_rms,
-        "force_err_rms_settled_n": f_rms_settled,
-        "estimator_err_rms_n": est_rms,
-        "lpf_baseline_err_rms_n": lpf_rms,
+        **object_error_fields(np.asarray(e_pos), np.asarray(t_pos)),
+        **force_error_fields(per_vehicle, new_contacts),
         "slip_events": int(last["slip_events"]) if last else 0,
         "contact_losses": int(last["contact_losses"]) if last else 0,
         "min_friction_margin": last["min_friction_margin_N"] if last else None,
         "allocation_infeasible_ticks": sum(1 for a in alloc if not a["feasible"]),
-        "allocation_solve_us_p50": float(np.percentile(solve, 50)) if len(solve) else None,
-        "allocation_solve_us_p99": float(np.percentile(solve, 99)) if len(solve) else None,
+        **solve_time_fields(solve),
         "new_contacts_s": [round(x, 6) for x in new_contacts],
         "final_mass_estimate_kg": float(alloc[-1]["m_hat_kg"]) if alloc else None,
     }
