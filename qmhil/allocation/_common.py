@@ -220,6 +220,39 @@ def finalize(
     )
 
 
+def exact_result(params: Params, prob: Problem, x_scaled: FloatArray, iterations: int) -> AllocationResult:
+    """The result for local forces (3N,, scaled) that are already exactly inside every cone and bound
+    and meet the wrench to within ``WRENCH_TOL_SCALED`` (the allocators' certified fast path): no
+    projection and no repair, only the outputs. Falls back to :func:`finalize` if the wrench check fails."""
+    n = params.n_contacts
+    fs = prob.force_scale
+    x = x_scaled * fs
+    raw = prob.M @ x - prob.wrench
+    residual = math.sqrt(float(raw @ raw))
+    err = raw * (1.0 / fs)
+    err[3:6] *= 1.0 / prob.length_scale
+    if not float(np.abs(err).max()) <= WRENCH_TOL_SCALED:
+        return finalize(params, prob, x, "optimal", iterations)
+    X = x.reshape(n, 3)
+    forces = np.matmul(prob.frames, X[:, :, None]).reshape(n, 3)
+    f_n = X[:, 0].copy()
+    f_s = X[:, 1:3].copy()
+    shear = np.sqrt((f_s * f_s).sum(axis=1))
+    objective = float(params.alpha_n * (f_n @ f_n) + params.alpha_s * (shear @ shear))
+    return AllocationResult(
+        forces_W=forces,
+        f_n=f_n,
+        f_s=f_s,
+        feasible=True,
+        residual=residual,
+        objective=objective,
+        status="optimal",
+        violated=None,
+        friction_margin=params.mu * f_n - shear,
+        iterations=int(iterations),
+    )
+
+
 def diagnose(
     prob: Problem,
     params: Params,

@@ -41,7 +41,17 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
-from qmhil.allocation._common import FloatArray, Params, Problem, check_params, diagnose, finalize, prepare
+from qmhil.allocation._common import (
+    FloatArray,
+    Params,
+    Problem,
+    check_params,
+    diagnose,
+    exact_result,
+    finalize,
+    prepare,
+)
+from qmhil.allocation._dual import DualOut, DualSolver
 from qmhil.allocation._exact import ActiveSet, KKTPoint, solve_kkt
 from qmhil.allocation.result import AllocationResult
 
@@ -62,6 +72,13 @@ _SEED_STATUSES = ("optimal", "inaccurate", "max_iter")
 class PyramidSettings:
     """Tuning of :class:`PyramidAllocator` (defaults are what the tests and benchmark use)."""
 
+    fast_path: bool = True
+    """First try Newton on the dual from the previous tick's multipliers (:mod:`qmhil.allocation._dual`);
+    its answer is exact and certified, and when it does not converge the full path below runs."""
+    fast_max_iter: int = 6
+    """Newton steps of the fast path when warm-started (the previous tick's multipliers)."""
+    fast_cold_max_iter: int = 20
+    """Newton steps of the fast path without a warm start (the first tick, one-shot solves)."""
     reuse_active_set: bool = True
     """Try the previous tick's active set in the exact polish before solving the QP."""
     max_refinements: int = 4
@@ -127,7 +144,16 @@ class PyramidAllocator:
         self._p = 2.0 * weights / np.max(weights)
         self._last_forces_W: FloatArray | None = None  # (N, 3) last answer, N
         self._warm: _Warm | None = None
+        self._warm_dual: DualOut | None = None  # the last answer came from the fast path (lazy _Warm)
+        self._lam_W: FloatArray | None = None  # last wrench multipliers, unscaled (see _lam_scaled)
         self._layouts: dict[bytes, Any] = {}  # index maps of the polish, by contact states
+        self._dual = (
+            DualSolver(n_contacts, float(self._p[0]), float(self._p[1]), self._params.mu_eff)
+            if self._settings.fast_path
+            else None
+        )
+        self._last_path = "none"
+        self._path_counts = {"fast": 0, "full": 0}
 
     @property
     def n_contacts(self) -> int:
@@ -141,10 +167,24 @@ class PyramidAllocator:
     def pyramid_facets(self) -> int:
         return self._k
 
+    @property
+    def last_path(self) -> str:
+        """Which path answered the last :meth:`solve`: ``"fast"`` (dual Newton, see
+        :mod:`qmhil.allocation._dual`), ``"full"`` (polish / OSQP / fallbacks) or ``"none"`` (the input
+        was rejected before solving: invalid data, zero wrench, contradictory bounds)."""
+        return self._last_path
+
+    @property
+    def path_counts(self) -> dict[str, int]:
+        """How many solves each path answered since construction (``"fast"``, ``"full"``)."""
+        return dict(self._path_counts)
+
     def reset(self) -> None:
-        """Forget the warm start (forces, active set, shear directions and OSQP's iterate)."""
+        """Forget the warm start (forces, active set, multipliers, shear directions, OSQP's iterate)."""
         self._last_forces_W = None
         self._warm = None
+        self._warm_dual = None
+        self._lam_W = None
         self._hard.reset()
         self._soft.reset()
 
@@ -158,6 +198,7 @@ class PyramidAllocator:
     ) -> AllocationResult:
         params = self._params
         prob = prepare(params, wrench_W, contact_points_W, normals_W, com_W, fn_max)
+        self._last_path = "none"
         if not prob.valid:
             return finalize(params, prob, None, "invalid_input", 0)
         if prob.fn_max is not None and np.any(prob.fn_max < params.fn_min):
@@ -166,10 +207,19 @@ class PyramidAllocator:
         if not prob.wrench.any() and params.fn_min == 0.0:
             return finalize(params, prob, np.zeros(3 * params.n_contacts), "optimal", 0)
         iterations = 0
+        # 0. Fast path: Newton on the dual from the previous tick's multipliers (its active set).
+        if self._dual is not None:
+            fast = self._solve_dual(prob)
+            if fast is not None:
+                self._last_path = "fast"
+                self._path_counts["fast"] += 1
+                return fast
+        self._last_path = "full"
+        self._path_counts["full"] += 1
         last_local = self._last_local(prob)
 
         # 1. The previous tick's active set, straight into the exact polish.
-        warm = self._warm
+        warm = self._warm_start_state(prob)
         if self._settings.reuse_active_set and warm is not None and last_local is not None:
             kkt = self._polish(prob, last_local, warm.active, warm.lam, warm.factor)
             if kkt is not None:
@@ -245,6 +295,47 @@ class PyramidAllocator:
 
     # --- internals ---------------------------------------------------------------------------------
 
+    def _solve_dual(self, prob: Problem) -> AllocationResult | None:
+        assert self._dual is not None
+        lam0 = self._lam_scaled(prob)
+        max_iter = self._settings.fast_cold_max_iter if lam0 is None else self._settings.fast_max_iter
+        out = self._dual.solve(prob.M_scaled, prob.wrench_scaled, prob.lo_scaled, prob.hi_scaled, lam0, max_iter)
+        if out is None:
+            return None
+        result = exact_result(self._params, prob, out.x, out.iterations)
+        if not result.feasible:
+            return None
+        self._last_forces_W = result.forces_W
+        self._warm = None
+        self._warm_dual = out
+        self._remember_lam(prob, out.lam)
+        return result
+
+    def _warm_start_state(self, prob: Problem) -> _Warm | None:
+        """The polish's warm start; built from the fast path's answer when that gave the last one."""
+        if self._warm is None and self._warm_dual is not None and self._lam_W is not None:
+            lam = self._lam_scaled(prob)
+            assert lam is not None
+            self._warm = _Warm(self._warm_dual.active_set(prob.lo_scaled), lam, None)
+        self._warm_dual = None
+        return self._warm
+
+    def _remember_lam(self, prob: Problem, lam_s: FloatArray) -> None:
+        """Keep wrench multipliers in units that do not depend on the tick's scaling.
+
+        With forces scaled by F and torque rows by 1/L, ``P x = Mᵀ (S λ_s F)`` (S = diag(1, 1, 1, 1/L,
+        1/L, 1/L)), so ``S λ_s F`` is what carries over between ticks."""
+        lam = lam_s * prob.force_scale
+        lam[3:6] *= 1.0 / prob.length_scale
+        self._lam_W = lam
+
+    def _lam_scaled(self, prob: Problem) -> FloatArray | None:
+        if self._lam_W is None:
+            return None
+        lam = self._lam_W * (1.0 / prob.force_scale)
+        lam[3:6] *= prob.length_scale
+        return lam
+
     def _polish_or_sqp(
         self, prob: Problem, x: FloatArray, y: FloatArray, phi: FloatArray
     ) -> tuple[KKTPoint | None, int, FloatArray]:
@@ -312,6 +403,11 @@ class PyramidAllocator:
         result = finalize(self._params, prob, kkt.x * prob.force_scale, "optimal", iterations)
         self._last_forces_W = result.forces_W
         self._warm = _Warm(kkt.active, kkt.lam, kkt.factor) if result.feasible else None
+        self._warm_dual = None
+        if result.feasible:
+            self._remember_lam(prob, kkt.lam)
+        else:
+            self._lam_W = None
         return result
 
     def _last_local(self, prob: Problem) -> FloatArray | None:
@@ -332,6 +428,8 @@ class PyramidAllocator:
     def _remember(self, forces_W: FloatArray | None) -> None:
         """Keep an answer that is not an exact optimum for the pyramid orientation only."""
         self._warm = None
+        self._warm_dual = None
+        self._lam_W = None
         if forces_W is not None:
             self._last_forces_W = forces_W
 
