@@ -127,6 +127,7 @@ def _add_process_commands(sub: Any) -> None:
                     help="do not wait for the supervisor's and agents' answers at each instant (free-running nodes)")
     rc = common("record", "record every bus message of the team into one MCAP file")
     rc.add_argument("--out", required=True, help="MCAP file to write")
+    rc.add_argument("--duration", type=float, help="the run's requested scenario duration, s (metadata only)")
     rc.add_argument("--connect", help=connect_help)
     st = common("sitl", "run the team as OS processes (router, plant, mocks, agents, supervisor, recorder)")
     st.add_argument("--out", help="output directory (default runs/<scenario name>-sitl)")
@@ -159,7 +160,7 @@ def _dispatch_process(args: argparse.Namespace) -> int:
     if args.command == "record":
         from qmhil.procs import recorder
 
-        return recorder.main(sc, args.out, endpoint=args.connect)
+        return recorder.main(sc, args.out, endpoint=args.connect, duration_s=args.duration)
     if args.command == "sitl":
         from qmhil.sitl import orchestrator
 

@@ -6,6 +6,7 @@ Layout (``<team>`` is the scenario's ``team.name``; ``<i>`` the 0-based vehicle 
     qmhil/<team>/object/reference        supervisor → recorder
     qmhil/<team>/vehicle/<i>/setpoint    supervisor → agent i
     qmhil/<team>/vehicle/<i>/status      agent i → supervisor
+    qmhil/<team>/vehicle/<i>/params      agent i → recorder (autopilot parameters read back)
     qmhil/<team>/vehicle/<i>/ft          F/T sensor (plant) → agent i
     qmhil/<team>/vehicle/<i>/arm/state   arm encoders (plant) → agent i
     qmhil/<team>/vehicle/<i>/arm/command agent i → arm drives (plant)
@@ -64,6 +65,9 @@ class TeamKeys:
 
     def status(self, i: int) -> str:
         return self._vehicle(i, "status")
+
+    def params(self, i: int) -> str:
+        return self._vehicle(i, "params")
 
     def ft(self, i: int) -> str:
         return self._vehicle(i, "ft")

@@ -37,6 +37,8 @@ __all__ = [
     "ObjectReference",
     "VehicleSetpoint",
     "AgentStatus",
+    "AgentTiming",
+    "AutopilotParams",
     "FtSample",
     "ArmState",
     "ArmCommand",
@@ -134,13 +136,17 @@ class VehicleSetpoint(BusMessage, frozen=True, kw_only=True):
     p_ref_W: Vec3
     """Contact point at the object's reference pose, m."""
     v_ref_W: Vec3
+    pub_wall_ns: int | None = None
+    """Wall clock (``time.time_ns``, Unix epoch) when the supervisor published it: for measuring the
+    supervisor → agent latency only (hosts need synchronised clocks), never for control."""
 
     @classmethod
-    def from_command(cls, cmd: VehicleCommand, *, vehicle: int, t_ns: int, seq: int = 0) -> VehicleSetpoint:
+    def from_command(cls, cmd: VehicleCommand, *, vehicle: int, t_ns: int, seq: int = 0,
+                     pub_wall_ns: int | None = None) -> VehicleSetpoint:
         return cls(
             t_ns=t_ns, seq=seq, vehicle=vehicle, f_e_d_W=vec(cmd.f_e_d_W), p_o_W=vec(cmd.p_o_W),
             v_o_W=vec(cmd.v_o_W), a_o_W=vec(cmd.a_o_W), yaw_d_rad=float(cmd.yaw_d_rad), n_W=vec(cmd.n_W),
-            p_ref_W=vec(cmd.p_ref_W), v_ref_W=vec(cmd.v_ref_W),
+            p_ref_W=vec(cmd.p_ref_W), v_ref_W=vec(cmd.v_ref_W), pub_wall_ns=pub_wall_ns,
         )  # fmt: skip
 
     def to_command(self) -> VehicleCommand:
@@ -149,6 +155,17 @@ class VehicleSetpoint(BusMessage, frozen=True, kw_only=True):
         a = _arr
         return VehicleCommand(a(self.f_e_d_W), a(self.p_o_W), a(self.v_o_W), a(self.a_o_W), float(self.yaw_d_rad),
                               a(self.n_W), a(self.p_ref_W), a(self.v_ref_W))  # fmt: skip
+
+
+class AgentTiming(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """An agent's timing since its previous status (wall clock, µs; every event, not a sample)."""
+
+    setpoint_latency_us: tuple[float, ...] = ()
+    """Each supervisor setpoint received: its ``pub_wall_ns`` → the agent's Zenoh callback."""
+    telemetry_to_setpoint_us: tuple[float, ...] = ()
+    """Each new ATTITUDE_QUATERNION datagram: its receipt → the first SET_ATTITUDE_TARGET sent after it."""
+    compute_us: tuple[float, ...] = ()
+    """Each control tick's compute time (inputs read → setpoint and arm command out)."""
 
 
 class AgentStatus(BusMessage, frozen=True, kw_only=True):
@@ -183,6 +200,17 @@ class AgentStatus(BusMessage, frozen=True, kw_only=True):
     bad_packets: int = 0
     timesync_rtt_ns: int | None = None
     loop: LoopStats = msgspec.field(default_factory=LoopStats)
+    timing: AgentTiming = msgspec.field(default_factory=AgentTiming)
+
+
+class AutopilotParams(BusMessage, frozen=True, kw_only=True):
+    """``vehicle/<i>/params``: autopilot parameters agent i read back over the MAVLink parameter protocol."""
+
+    vehicle: int
+    params: dict[str, float]
+    """Name → value (INT32 parameters as their integer value)."""
+    missing: tuple[str, ...] = ()
+    """Requested names the autopilot has not answered (yet)."""
 
 
 class FtSample(BusMessage, frozen=True, kw_only=True):
@@ -256,6 +284,7 @@ MESSAGE_TYPES: dict[str, type[BusMessage]] = {
     "object/reference": ObjectReference,
     "vehicle/setpoint": VehicleSetpoint,
     "vehicle/status": AgentStatus,
+    "vehicle/params": AutopilotParams,
     "vehicle/ft": FtSample,
     "vehicle/arm/state": ArmState,
     "vehicle/arm/command": ArmCommand,
@@ -348,6 +377,8 @@ def _finite(value: Any) -> bool:
             return all(_finite(v) for v in value)
     if t is int or t is bool or t is str or value is None:
         return True
+    if t is dict:
+        return all(_finite(v) for v in value.values())
     if isinstance(value, msgspec.Struct):
         return all(_finite(getattr(value, f)) for f in value.__struct_fields__)
     return True

@@ -5,6 +5,12 @@ The messages the metrics need are streamed through the same
 has the keys of ``summary.json`` and, for a complete recording, its values. ``scenario`` and ``seed`` come
 from the ``scenario`` metadata record. The real-time factor comes from ``/run/end`` (the run's wall time);
 a recording cut short by a kill has none, so it is ``None`` and the duration is that of the last plant tick.
+
+A SITL recording (metadata ``qmhil.runner = "sitl"``, written by ``qmhil record``) goes through the same
+:func:`qmhil.sitl.summary.summarize` that ``qmhil sitl`` used for its ``summary.json``, with the run's
+requested duration from the metadata, so the result is that file without its ``sitl`` section (process exit
+codes and exit-time stats, which only the orchestrator saw): the run metrics, per-process loop rates and late
+ticks, supervisor → agent and telemetry → setpoint latency, failsafe and mode events.
 """
 
 from __future__ import annotations
@@ -34,6 +40,9 @@ def scenario_of(metadata: dict[str, dict[str, str]]) -> dict[str, Any]:
 def recompute(path: str | Path) -> dict[str, Any]:
     """``summary.json``'s content from the recording at ``path`` (streamed; bounded memory)."""
     rec = Recording(path)
+    meta = rec.metadata()
+    if meta.get("qmhil", {}).get("runner") == "sitl":
+        return _recompute_sitl(path, meta)
     metrics = MetricsAccumulator()
     sized = False
     for m in rec.messages():
@@ -46,6 +55,16 @@ def recompute(path: str | Path) -> dict[str, Any]:
         metrics.on_message(topic, m.publish_time_ns, m.decoded())
     sc = scenario_of(rec.scan.metadata)
     return {"scenario": sc.get("name"), "seed": sc.get("random_seed"), **metrics.summary()}
+
+
+def _recompute_sitl(path: str | Path, meta: dict[str, dict[str, str]]) -> dict[str, Any]:
+    from qmhil.sitl.summary import read_recording, summarize
+
+    sc = scenario_of(meta)
+    raw = meta.get("qmhil", {}).get("requested_duration_s")
+    duration = float(raw) if raw else None
+    metrics = summarize(read_recording(path), len(sc.get("vehicles", ())), duration)
+    return {"scenario": sc.get("name"), "seed": sc.get("random_seed"), **metrics}
 
 
 def summary_main(path: str, as_json: bool = False) -> int:
@@ -75,4 +94,6 @@ def _fmt(v: Any) -> str:
         return f"{v:.6g}"
     if isinstance(v, list):
         return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return ", ".join(f"{k}={_fmt(x)}" for k, x in v.items())
     return str(v)

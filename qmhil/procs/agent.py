@@ -36,7 +36,7 @@ from qmhil.control.qm_force import Telemetry
 from qmhil.link.codec import mavlink
 from qmhil.link.mavlink_link import AgentLink, AgentLinkConfig
 from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
-from qmhil.procs.common import LoopMeter, bus_config, emit_stats, log, stop_on_signals
+from qmhil.procs.common import AgentTimer, LoopMeter, ParamReadback, bus_config, emit_stats, log, stop_on_signals
 
 __all__ = ["AgentParams", "main"]
 
@@ -74,6 +74,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     link = AgentLink(AgentLinkConfig(sysid=vehicle + 1, target_sysid=vehicle + 1, telemetry_hz=dict(p.telemetry_hz)))
     period_ns = round(1e9 / sc.rates.agent_hz)
     meter = LoopMeter(period_ns)
+    timer = AgentTimer()  # latencies and compute time, carried in the status
+    readback = ParamReadback(vehicle)  # autopilot parameters, read back once at start
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind((net.host, net.mavlink_agent_port_base + vehicle))
     udp.setblocking(False)
@@ -85,11 +87,12 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     try:
         with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus:
             k = bus.keys
-            sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint)
+            sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=timer.on_setpoint)
             ft_in = bus.latest(k.ft(vehicle), bm.FtSample)
             arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify())
             cmd_out = bus.publisher(k.arm_command(vehicle), bm.ArmCommand)
             status_out = bus.publisher(k.status(vehicle), bm.AgentStatus)
+            params_out = bus.publisher(k.params(vehicle), bm.AutopilotParams)
             sup_watch = bus.watch_liveliness("supervisor")
             sup_seen = False
             bus.token("agent", vehicle)
@@ -114,6 +117,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                     except (BlockingIOError, ConnectionRefusedError):
                         break
                     counters["udp_in"] += 1
+                    timer.on_datagram(d)
                     link.receive(d, now)
                 arm_latest = arm_in.peek()
                 if arm_latest is None:
@@ -133,6 +137,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                 if now >= next_due:  # fell behind: skip to the present
                     next_due = now - (now - due) % period_ns + period_ns
                 link.tick(now)
+                if (read_back := readback.tick(link, now)) is not None:
+                    params_out.put(read_back)
                 tel = link.telemetry(now)
                 sp, ft, arm = sp_in.get(now), ft_in.get(now), arm_in.get(now)
                 if sup_watch.is_alive("supervisor"):
@@ -181,11 +187,15 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                     except (ConnectionRefusedError, BlockingIOError):
                         pass
                 if out is not None:
+                    timer.on_setpoint_sent()
                     last_cmd = bm.ArmCommand(t_ns=now, vehicle=vehicle, joint_torque_Nm=vec(out.joint_torque_Nm))
                     cmd_out.put(last_cmd)
-                meter.tick(due, now, time.perf_counter_ns() - c0)
+                compute_ns = time.perf_counter_ns() - c0
+                meter.tick(due, now, compute_ns)
+                timer.on_tick(compute_ns)
                 if meter.ticks % p.status_every == 0:
-                    status_out.put(_status(vehicle, now, control, f_d, link, tel, out, state, counters, meter))
+                    status_out.put(_status(vehicle, now, control, f_d, link, tel, out, state, counters, meter,
+                                           timer.take()))
     finally:
         udp.close()
         wake.close()
@@ -203,7 +213,7 @@ def _fresh(t_ns: int | None, now: int, ttl_s: float) -> bool:
 
 def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float], link: AgentLink, tel: Any,
             out: AgentOutput | None, state: AgentState | None, counters: dict[str, int],
-            meter: LoopMeter) -> bm.AgentStatus:
+            meter: LoopMeter, timing: bm.AgentTiming) -> bm.AgentStatus:
     z3 = (0.0, 0.0, 0.0)
     if out is not None:
         ctrl = out.ctrl
@@ -220,6 +230,6 @@ def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float],
         offboard=bool(tel.offboard), link_healthy=bool(tel.link_healthy),
         rejected_inputs=state.rejected_inputs if state is not None else 0, stale_inputs=counters["stale_inputs"],
         setpoints_sent=link.setpoints_sent, setpoints_refused=link.setpoints_refused, bad_packets=tel.bad_packets,
-        timesync_rtt_ns=tel.timesync_rtt_ns, loop=meter.stats(), **extra,
+        timesync_rtt_ns=tel.timesync_rtt_ns, loop=meter.stats(), timing=timing, **extra,
     )  # fmt: skip
 

@@ -3,7 +3,9 @@
 Every qmhil process stops cleanly on SIGINT or SIGTERM (:func:`stop_on_signals`), measures its loop
 (:class:`LoopMeter`: tick count, ticks that ran a period or more late, achieved rates, compute time)
 and prints one ``QMHIL_STATS {json}`` line on stdout when it exits, which ``qmhil sitl`` collects
-into the run summary.
+into the run summary. An agent also times its inputs and outputs (:class:`AgentTimer`: supervisor →
+agent setpoint latency, telemetry → setpoint latency, compute per tick, carried in its status) and
+reads its autopilot's parameters back (:class:`ParamReadback`, published on ``vehicle/<i>/params``).
 """
 
 from __future__ import annotations
@@ -22,11 +24,18 @@ from typing import Any
 
 import numpy as np
 
-from qmhil.bus.messages import LoopStats
+from qmhil.bus.messages import AgentTiming, AutopilotParams, LoopStats
 from qmhil.bus.session import BusConfig, Mode
 from qmhil.config import Scenario
 
-__all__ = ["STATS_PREFIX", "LoopMeter", "bus_config", "emit_stats", "log", "stop_on_signals"]
+__all__ = ["READBACK_PARAMS", "STATS_PREFIX", "AgentTimer", "LoopMeter", "ParamReadback", "bus_config", "emit_stats",
+           "log", "mavlink_msgids", "stop_on_signals"]
+
+READBACK_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DL_LOSS_T", "NAV_DLL_ACT", "COM_RC_IN_MODE",
+                   "COM_DISARM_LAND", "MPC_THR_HOVER", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MC_ROLLRATE_P",
+                   "MC_PITCHRATE_P", "MC_YAWRATE_P")
+"""Autopilot parameters an agent reads back at start (failsafe behaviour and the attitude loop's gains)."""
+_ATTITUDE_QUATERNION = 31
 
 STATS_PREFIX = "QMHIL_STATS "
 
@@ -76,8 +85,10 @@ class LoopMeter:
     time is *late* (the loop fell behind and skipped ahead).
     """
 
-    def __init__(self, period_ns: int, window: int = 4000) -> None:
+    def __init__(self, period_ns: int, window: int = 4000, percentile_every: int = 50) -> None:
         self.period_ns = int(period_ns)
+        self._pct_every = max(1, int(percentile_every))
+        self._pct: tuple[int, float, float] | None = None  # (ticks when computed, p50, p99)
         self.ticks = 0
         self.late = 0
         self._first_wall_ns: int | None = None
@@ -103,20 +114,123 @@ class LoopMeter:
             return LoopStats(ticks=self.ticks, late=self.late)
         wall_s = (self._last_wall_ns - self._first_wall_ns) * 1e-9
         sim_s = (self._last_sim_ns - (self._first_sim_ns or 0)) * 1e-9
-        c = np.asarray(self._compute_ns, dtype=float) * 1e-3
+        if self._pct is None or self.ticks - self._pct[0] >= self._pct_every:  # a percentile per tick costs
+            c = np.asarray(self._compute_ns, dtype=float) * 1e-3  # more than some loops' own work
+            p50, p99 = np.percentile(c, (50, 99))
+            self._pct = (self.ticks, float(p50), float(p99))
         return LoopStats(
             ticks=self.ticks, late=self.late,
             rate_hz_wall=(self.ticks - 1) / wall_s if wall_s > 0 else 0.0,
             rate_hz_sim=(self.ticks - 1) / sim_s if sim_s > 0 else 0.0,
-            compute_us_p50=float(np.percentile(c, 50)), compute_us_p99=float(np.percentile(c, 99)),
+            compute_us_p50=self._pct[1], compute_us_p99=self._pct[2],
         )  # fmt: skip
 
     def as_dict(self) -> dict[str, Any]:
+        self._pct = None  # exact at the end
         s = self.stats()
         return {f: getattr(s, f) for f in s.__struct_fields__} | {
             "late_share": (s.late / s.ticks) if s.ticks else 0.0,
             "period_ms": self.period_ns * 1e-6,
         }
+
+
+class AgentTimer:
+    """An agent's timing events between two statuses, as :class:`~qmhil.bus.messages.AgentTiming`.
+
+    :meth:`on_setpoint` runs in the Zenoh callback thread (supervisor publish → receipt, wall clock of
+    the two processes); :meth:`on_datagram` for every MAVLink datagram from the autopilot and
+    :meth:`on_setpoint_sent` after each SET_ATTITUDE_TARGET leaves (receipt of the newest attitude
+    telemetry → the first setpoint sent after it, this process's monotonic clock); :meth:`take` empties it.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._sp: list[float] = []
+        self._tel: list[float] = []
+        self._compute: list[float] = []
+        self._att_rx_ns: int | None = None
+
+    def on_setpoint(self, msg: Any) -> None:
+        pub = getattr(msg, "pub_wall_ns", None)
+        if pub is not None:
+            lat = (time.time_ns() - pub) * 1e-3
+            with self._lock:
+                self._sp.append(lat)
+
+    def on_datagram(self, data: bytes) -> None:
+        if _ATTITUDE_QUATERNION in mavlink_msgids(data):
+            self._att_rx_ns = time.monotonic_ns()
+
+    def on_setpoint_sent(self) -> None:
+        if self._att_rx_ns is not None:
+            self._tel.append((time.monotonic_ns() - self._att_rx_ns) * 1e-3)
+            self._att_rx_ns = None
+
+    def on_tick(self, compute_ns: int) -> None:
+        self._compute.append(compute_ns * 1e-3)
+
+    def take(self) -> AgentTiming:
+        with self._lock:
+            sp, self._sp = self._sp, []
+        tel, self._tel = self._tel, []
+        comp, self._compute = self._compute, []
+        return AgentTiming(setpoint_latency_us=tuple(sp), telemetry_to_setpoint_us=tuple(tel),
+                           compute_us=tuple(comp))
+
+
+class ParamReadback:
+    """Reads ``names`` from the autopilot with the MAVLink parameter protocol (PARAM_REQUEST_READ, retried
+    for the missing ones every ``retry_s`` of the shared clock) and yields an
+    :class:`~qmhil.bus.messages.AutopilotParams` once all have answered (or ``give_up_s`` has passed, with
+    the rest listed as missing), then again every ``republish_s`` (for a late recorder).
+
+    ``link`` is duck-typed: ``request_param(now_ns, name)`` and ``params`` (name → object with ``value``).
+    """
+
+    def __init__(self, vehicle: int, names: tuple[str, ...] = READBACK_PARAMS, *, retry_s: float = 0.5,
+                 give_up_s: float = 5.0, republish_s: float = 2.0) -> None:
+        self.vehicle = vehicle
+        self.names = names
+        self._retry_ns, self._give_up_ns, self._republish_ns = (int(x * 1e9) for x in (retry_s, give_up_s,
+                                                                                        republish_s))
+        self._first_ns: int | None = None
+        self._last_req_ns: int | None = None
+        self._last_pub_ns: int | None = None
+
+    def tick(self, link: Any, now_ns: int) -> AutopilotParams | None:
+        got = {n: float(link.params[n].value) for n in self.names if n in link.params}
+        missing = tuple(n for n in self.names if n not in got)
+        if self._first_ns is None:
+            self._first_ns = now_ns
+        if missing and (self._last_req_ns is None or now_ns - self._last_req_ns >= self._retry_ns):
+            for n in missing:
+                link.request_param(now_ns, n)
+            self._last_req_ns = now_ns
+        if missing and now_ns - self._first_ns < self._give_up_ns:
+            return None
+        if self._last_pub_ns is not None and now_ns - self._last_pub_ns < self._republish_ns:
+            return None
+        self._last_pub_ns = now_ns
+        return AutopilotParams(t_ns=now_ns, vehicle=self.vehicle, params=got, missing=missing)
+
+
+def mavlink_msgids(data: bytes) -> list[int]:
+    """Message ids of the MAVLink 1/2 frames in one datagram (header walk only, no CRC check)."""
+    ids: list[int] = []
+    i, n = 0, len(data)
+    while i + 8 <= n:
+        magic = data[i]
+        if magic == 0xFD:
+            if i + 12 > n:
+                break
+            ids.append(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+            i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        elif magic == 0xFE:
+            ids.append(data[i + 5])
+            i += 8 + data[i + 1]
+        else:
+            break
+    return ids
 
 
 def _jsonable(x: Any) -> Any:

@@ -1,12 +1,19 @@
 """``qmhil record``: every message on ``qmhil/<team>/**`` into one MCAP file (DESIGN §5).
 
-Each bus message is validated with its schema (:data:`qmhil.bus.messages.MESSAGE_TYPES`) and written,
-with all its fields, on the MCAP topic ``/<its key expression>`` (e.g. ``/qmhil/transport/vehicle/0/status``)
-whose channel carries the message type's JSON Schema (``qmhil.bus.<Type>``); log time and publish time
-are its ``t_ns`` (the shared clock). The schemas of every kind are also stored as MCAP metadata
-``qmhil.bus.schemas``, beside the run metadata of :func:`qmhil.recording.recording_metadata`. Messages
-that fail validation are kept on ``/qmhil/<team>/_invalid`` (key, error, the first bytes of the
-payload); liveliness changes on ``/qmhil/<team>/_alive``.
+Each bus message is validated with its schema (:data:`qmhil.bus.messages.MESSAGE_TYPES`) and written
+unchanged (the JSON bytes as they came off the wire) on the MCAP topic ``/<its key expression>`` (e.g.
+``/qmhil/transport/vehicle/0/status``) whose channel carries the message type's JSON Schema
+(``qmhil.bus.<Type>``). Log time is the recorder's receive time (wall clock, ``time.time_ns``, ns since the
+Unix epoch, taken in the Zenoh callback); publish time is the message's own ``t_ns`` (the plant's simulator
+clock). The schemas of every kind are also stored as MCAP metadata ``qmhil.bus.schemas``, beside the run
+metadata of :func:`qmhil.recording.recording_metadata`. Messages that fail validation are kept on
+``/qmhil/<team>/_invalid`` (key, error, the first bytes of the payload); liveliness changes on
+``/qmhil/<team>/_alive``.
+
+Autopilot parameters: each agent reads its autopilot's parameters back over MAVLink at start and publishes
+them on ``vehicle/<i>/params`` (recorded like any message); when the recording ends, the newest set of each
+vehicle is also written as the MCAP metadata record ``autopilot.readback`` (``<i>.<NAME>`` → value; MCAP
+allows metadata anywhere before the summary section, so a killed recorder's file lacks only this record).
 
 Stops on SIGINT/SIGTERM: drains what has arrived, then finishes the file (summary and footer).
 """
@@ -22,70 +29,94 @@ from pathlib import Path
 
 from qmhil import __version__
 from qmhil.bus.keys import TeamKeys
-from qmhil.bus.messages import MESSAGE_TYPES, BusMessage, MessageError, decode, schema, to_builtins
+from qmhil.bus.messages import MESSAGE_TYPES, AutopilotParams, BusMessage, MessageError, decode, schema
 from qmhil.bus.session import Bus
 from qmhil.config import Scenario, scenario_to_dict
 from qmhil.procs.common import bus_config, emit_stats, log, stop_on_signals
 from qmhil.recording import McapRecorder, TopicSpec
 from qmhil.recording import recording_metadata as run_metadata
 
-__all__ = ["main", "recording_metadata"]
+__all__ = ["main", "readback_metadata", "recording_metadata"]
 
 _ALIVE = "@alive"
 
 
-def recording_metadata(sc: Scenario) -> dict[str, dict[str, str]]:
-    base = run_metadata(sc, autopilot_source="scenario.autopilot (set on each mock at start; not read back)")
-    base["clock"]["log_time"] = "the message's t_ns: the plant's simulator clock, ns since the plant started"
+def recording_metadata(sc: Scenario, duration_s: float | None = None) -> dict[str, dict[str, str]]:
+    base = run_metadata(sc, autopilot_source="scenario.autopilot (set on each mock at start); the values read "
+                                             "back from each vehicle: metadata autopilot.readback, topics "
+                                             "vehicle/<i>/params")
+    base["clock"]["log_time"] = "the recorder's receive time: wall clock (time.time_ns), ns since the Unix epoch"
+    base["clock"]["publish_time"] = "the message's t_ns: the plant's simulator clock, ns since the plant started"
     base["recording"]["topics"] = "/<Zenoh key>: qmhil.bus.messages (schema per kind in qmhil.bus.schemas)"
+    run = {"requested_duration_s": repr(float(duration_s))} if duration_s is not None else {}
     return base | {
         "scenario": {"toml_as_loaded": json.dumps(scenario_to_dict(sc))},
-        "qmhil": {"version": __version__, "runner": "sitl", "team": sc.team.name},
+        "qmhil": {"version": __version__, "runner": "sitl", "team": sc.team.name, **run},
         "host": {"hostname": platform.node(), "python": platform.python_version(),
                  "clock": "simulator clock of the plant, ns since the plant started"},
         "qmhil.bus.schemas": {kind: json.dumps(schema(cls)) for kind, cls in MESSAGE_TYPES.items()},
     }  # fmt: skip
 
 
-def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None) -> int:
+def readback_metadata(params: dict[int, AutopilotParams]) -> dict[str, str]:
+    """The ``autopilot.readback`` metadata record: ``<i>.<NAME>`` → value of each vehicle's newest read-back."""
+    out = {"source": "MAVLink parameter protocol (PARAM_REQUEST_READ → PARAM_VALUE), read by each agent at start",
+           "vehicles": ",".join(str(i) for i in sorted(params))}
+    for i, p in sorted(params.items()):
+        out |= {f"{i}.{name}": repr(value) for name, value in sorted(p.params.items())}
+        if p.missing:
+            out[f"{i}.missing"] = ",".join(p.missing)
+    return out
+
+
+def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None, duration_s: float | None = None) -> int:
+    """Record until SIGINT/SIGTERM. ``duration_s``: the run's requested scenario duration (metadata only)."""
     sc = scenario
     path = Path(out)
-    inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+    inbox: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
     counts: dict[str, int] = {"messages": 0, "invalid": 0, "alive_events": 0}
-    last_t = 0
-    registered: set[str] = set()
-    with stop_on_signals() as stop, McapRecorder(path, recording_metadata(sc)) as rec:
+    st = _State()
+    with stop_on_signals() as stop, McapRecorder(path, recording_metadata(sc, duration_s)) as rec:
         with Bus(bus_config(sc, endpoint=endpoint)) as bus:
             keys = bus.keys
-            bus.subscribe_raw(keys.all(), lambda key, data: inbox.put((key, data)))
+            bus.subscribe_raw(keys.all(), lambda key, data: inbox.put((key, data, time.time_ns())))
             bus.watch_liveliness(on_change=lambda key, alive: inbox.put((_ALIVE, json.dumps(
-                {"key": key, "alive": alive, "wall_ns": time.time_ns()}).encode())))
+                {"key": key, "alive": alive, "wall_ns": time.time_ns()}).encode(), time.time_ns())))
             bus.token("recorder")
             log("recorder", f"recording {keys.all()} to {path}")
             while not stop.is_set():
-                last_t = _drain(inbox, rec, keys, counts, last_t, 0.1, registered)
-        last_t = _drain(inbox, rec, keys, counts, last_t, 0.0, registered)  # what arrived before the close
-    emit_stats("recorder", 0, {"path": str(path), **counts})
+                _drain(inbox, rec, keys, counts, st, 0.1)
+        _drain(inbox, rec, keys, counts, st, 0.0)  # what arrived before the close
+        if st.params:
+            rec.add_metadata("autopilot.readback", readback_metadata(st.params))
+    emit_stats("recorder", 0, {"path": str(path), **counts, "params_vehicles": sorted(st.params)})
     return 0
 
 
-def _drain(inbox: queue.SimpleQueue[tuple[str, bytes]], rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
-           last_t: int, timeout_s: float, registered: set[str]) -> int:
+class _State:
+    def __init__(self) -> None:
+        self.last_t = 0
+        self.registered: set[str] = set()
+        self.params: dict[int, AutopilotParams] = {}
+
+
+def _drain(inbox: queue.SimpleQueue[tuple[str, bytes, int]], rec: McapRecorder, keys: TeamKeys,
+           counts: dict[str, int], st: _State, timeout_s: float) -> None:
     try:
         item = inbox.get(timeout=timeout_s) if timeout_s > 0 else inbox.get_nowait()
     except queue.Empty:
-        return last_t
+        return
     while True:
-        key, data = item
+        key, data, rx_ns = item
         if key == _ALIVE:
             counts["alive_events"] += 1
-            rec.write(f"{keys.prefix}/_alive", last_t, json.loads(data))
+            rec.write(f"{keys.prefix}/_alive", st.last_t, json.loads(data), log_time_ns=rx_ns)
         else:
-            last_t = _write(key, data, rec, keys, counts, last_t, registered)
+            _write(key, data, rx_ns, rec, keys, counts, st)
         try:
             item = inbox.get_nowait()
         except queue.Empty:
-            return last_t
+            return
 
 
 @functools.lru_cache(maxsize=4096)
@@ -94,23 +125,25 @@ def _type_of(keys: TeamKeys, key: str) -> type[BusMessage] | None:
     return MESSAGE_TYPES.get(info.kind) if info is not None else None
 
 
-def _write(key: str, data: bytes, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int], last_t: int,
-           registered: set[str]) -> int:
+def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
+           st: _State) -> None:
     cls = _type_of(keys, key)
     try:
         if cls is None:
             raise MessageError(f"no schema for key {key}")
-        fields = to_builtins(decode(data, cls))
+        msg = decode(data, cls)  # validated; recorded as received
     except MessageError as e:
         counts["invalid"] += 1
-        rec.write(f"{keys.prefix}/_invalid", last_t, {"key": key, "error": str(e)[:500],
-                                                      "payload": data[:500].decode("utf-8", "replace")})
-        return last_t
-    if key not in registered:
+        rec.write(f"{keys.prefix}/_invalid", st.last_t, {"key": key, "error": str(e)[:500],
+                                                         "payload": data[:500].decode("utf-8", "replace")},
+                  log_time_ns=rx_ns)
+        return
+    if key not in st.registered:
         rec.register(key, TopicSpec(f"qmhil.bus.{cls.__name__}", schema(cls), stamp=False,
-                                    metadata={"key": key, "schema_version": str(fields["v"])}))
-        registered.add(key)
-    t_ns = int(fields["t_ns"])
-    rec.write(key, t_ns, fields)
+                                    metadata={"key": key, "schema_version": str(msg.v)}))
+        st.registered.add(key)
+    rec.write_raw(key, data, msg.t_ns, rx_ns)
     counts["messages"] += 1
-    return max(last_t, t_ns)
+    if isinstance(msg, AutopilotParams):
+        st.params[msg.vehicle] = msg
+    st.last_t = max(st.last_t, msg.t_ns)

@@ -83,7 +83,7 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
             state, cmds, alloc, ref, wrench = logic.step(state, o.t_run_ns * 1e-9, est)
             solve_us = (time.perf_counter_ns() - t0) * 1e-3
             for i, cmd in enumerate(cmds):
-                sp_out[i].put(bm.VehicleSetpoint.from_command(cmd, vehicle=i, t_ns=o.t_ns))
+                sp_out[i].put(bm.VehicleSetpoint.from_command(cmd, vehicle=i, t_ns=o.t_ns, pub_wall_ns=time.time_ns()))
             ref_out.put(bm.ObjectReference(t_ns=o.t_ns, t_run_ns=o.t_run_ns, p_W=vec(ref.p_W), v_W=vec(ref.v_W),
                                            a_W=vec(ref.a_W), q_W_O=vec(ref.q_W_O / np.linalg.norm(ref.q_W_O)),
                                            omega_W=vec(ref.omega_W)))  # fmt: skip

@@ -168,6 +168,28 @@ class McapRecorder:
             w.flush()
             self._last_flush_ns = log_ns
 
+    def write_raw(self, topic: str, data: bytes, publish_time_ns: int, log_time_ns: int) -> None:
+        """Record an already-encoded JSON payload unchanged on ``/topic`` (registered with ``stamp=False``)."""
+        w = self._w
+        assert w is not None, "use McapRecorder in a with block (or call open())"
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._channel(w, topic, publish_time_ns, {})
+        seq = self._seq[topic]
+        self._seq[topic] = seq + 1
+        w.add_message(ch[0], log_time=log_time_ns, publish_time=publish_time_ns, sequence=seq, data=data)
+        self.messages_written += 1
+        if self._last_flush_ns is None:
+            self._last_flush_ns = log_time_ns
+        elif log_time_ns - self._last_flush_ns >= self._flush_period_ns:
+            w.flush()
+            self._last_flush_ns = log_time_ns
+
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """A metadata record now (MCAP allows them anywhere before the summary section)."""
+        assert self._w is not None, "use McapRecorder in a with block (or call open())"
+        self._w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
     def flush(self) -> None:
         """Finish the current chunk and flush the file now."""
         if self._w is not None:

@@ -103,14 +103,16 @@ class RunOutcome:
 
 
 def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_dir: Path, speed: float,
-                   python: str = sys.executable, node_lockstep: bool = True) -> list[Child]:
+                   python: str = sys.executable, node_lockstep: bool = True,
+                   duration_s: float | None = None) -> list[Child]:
     """The processes of a SITL run, in start order."""
     base = [python, "-m", "qmhil.cli"]
     sets = [a for s in set_args for a in ("--set", s)]
     n = len(sc.vehicles)
     kids = [
         Child("router", "router", base + ["router", scenario_path, *sets]),
-        Child("recorder", "recorder", base + ["record", scenario_path, *sets, "--out", str(out_dir / "run.mcap")]),
+        Child("recorder", "recorder", base + ["record", scenario_path, *sets, "--out", str(out_dir / "run.mcap")]
+              + ([] if duration_s is None else ["--duration", repr(float(duration_s))])),
         Child("plant", "plant", base + ["plant", scenario_path, *sets, "--speed", repr(speed)]
               + ([] if node_lockstep else ["--no-node-lockstep"])),
     ]
@@ -139,7 +141,8 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
     for stale in (mcap, out_dir / "processes.json", out_dir / "summary.json"):
         stale.unlink(missing_ok=True)
     err = Console(stderr=True)
-    kids = child_commands(sc, sc.source, list(set_args or []), out_dir, speed, node_lockstep=node_lockstep)
+    kids = child_commands(sc, sc.source, list(set_args or []), out_dir, speed, node_lockstep=node_lockstep,
+                          duration_s=duration)
     timeout = run_timeout_s if run_timeout_s is not None else 60.0 + 30.0 * duration / speed
     wall0 = time.monotonic()
     with _interrupt_flag() as interrupted:

@@ -10,7 +10,22 @@ time ``t_run`` ≥ 0 only, i.e. after the plant released the team, up to the req
   at or before it; "settled" excludes the first second and a second after every new contact;
 * friction margin, slips, contact losses, new contacts: the plant's running values in its last truth
   sample (it tracks them over every physics step);
-* allocation: ``supervisor/allocation`` (feasibility, solve time, mass estimate).
+* allocation: ``supervisor/allocation`` (feasibility, solve time, mass estimate);
+
+and, SITL only (:data:`SITL_KEYS`), over the same window (plant release → the last truth sample in it):
+
+* ``loops``: per process (``plant``, ``supervisor``, ``agent-<i>``), the ticks and late ticks (run a full
+  period or more after they were due) between the first and the last of its messages in the window, from
+  the :class:`~qmhil.bus.messages.LoopStats` each message carries; ``rate_hz_sim`` per second of the shared
+  clock, ``rate_hz_wall`` per second of the recorder's receive time (the log time);
+* ``latency_us``: p50/p99/count over every event the agents reported in their statuses
+  (:class:`~qmhil.bus.messages.AgentTiming`): ``supervisor_to_agent`` (setpoint publish → agent receipt,
+  over Zenoh), ``telemetry_to_setpoint`` (ATTITUDE_QUATERNION receipt in the agent → the
+  SET_ATTITUDE_TARGET sent after it), ``agent_compute`` (one control tick), overall and per vehicle;
+* ``mode_events``: each vehicle's (control, autopilot mode, armed) at the release and at every change;
+  ``failsafe_events``: the changes into ``hold``/``land`` or out of the autopilot's OFFBOARD mode.
+
+Times in events are scenario seconds (``t_s``, rounded to 1 µs).
 """
 
 from __future__ import annotations
@@ -27,7 +42,7 @@ import numpy as np
 from qmhil.recording import Recording
 from qmhil.runner.metrics import finite_or_none, force_error_fields, object_error_fields, solve_time_fields
 
-__all__ = ["SUMMARY_KEYS", "SitlRecording", "read_recording", "summarize"]
+__all__ = ["SITL_KEYS", "SUMMARY_KEYS", "SitlRecording", "read_recording", "summarize"]
 
 SUMMARY_KEYS = (
     "duration_s", "realtime_factor", "object_pos_err_rms_m", "object_pos_err_rms_last5s_m", "object_pos_err_max_m",
@@ -35,6 +50,8 @@ SUMMARY_KEYS = (
     "contact_losses", "min_friction_margin", "allocation_infeasible_ticks", "allocation_solve_us_p50",
     "allocation_solve_us_p99", "new_contacts_s", "final_mass_estimate_kg",
 )  # fmt: skip
+SITL_KEYS = (*SUMMARY_KEYS, "loops", "latency_us", "mode_events", "failsafe_events")
+_RX = "_rx_ns"  # the recorder's receive time (log time), added to each kept message
 
 
 @dataclass
@@ -65,19 +82,19 @@ def read_recording(path: str | Path) -> SitlRecording:
             continue
         rest = parts[2:]
         if rest == ["plant", "truth"]:
-            rec.truth.append(json.loads(data))
+            rec.truth.append(json.loads(data) | {_RX: m.log_time_ns})
         elif rest == ["object", "reference"]:
             rec.reference.append(json.loads(data))
         elif rest == ["supervisor", "allocation"]:
-            rec.allocation.append(json.loads(data))
+            rec.allocation.append(json.loads(data) | {_RX: m.log_time_ns})
         elif len(rest) == 3 and rest[0] == "vehicle" and rest[2] == "status" and rest[1].isdigit():
-            rec.status.setdefault(int(rest[1]), []).append(json.loads(data))
+            rec.status.setdefault(int(rest[1]), []).append(json.loads(data) | {_RX: m.log_time_ns})
     rec.closed_cleanly = r.scan.closed_cleanly
     return rec
 
 
 def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = None) -> dict[str, Any]:
-    """The ``qmhil run`` summary fields from a SITL recording."""
+    """The ``qmhil run`` summary fields and the SITL ones (:data:`SITL_KEYS`) from a SITL recording."""
     end_ns = math.inf if duration_s is None else duration_s * 1e9
     truth = sorted((m for m in rec.truth if m["phase"] == "run" and m["t_run_ns"] <= end_ns), key=lambda m: m["t_ns"])
     by_t = {m["t_ns"]: m for m in truth}
@@ -122,7 +139,71 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
         "new_contacts_s": [round(x, 6) for x in new_contacts],
         "final_mass_estimate_kg": float(alloc[-1]["m_hat_kg"]) if alloc else None,
     }
-    return {k: finite_or_none(out[k]) for k in SUMMARY_KEYS}
+    t_lo, t_hi = (truth[0]["t_ns"], truth[-1]["t_ns"]) if truth else (0, -1)
+    t_release = truth[0]["t_ns"] - truth[0]["t_run_ns"] if truth else 0
+    status = {i: [s for s in rec.status.get(i, []) if t_lo <= s["t_ns"] <= t_hi] for i in range(n_vehicles)}
+    loops = {"plant": _loop(truth), "supervisor": _loop([a for a in rec.allocation if t_lo <= a["t_ns"] <= t_hi])}
+    loops |= {f"agent-{i}": _loop(status[i]) for i in range(n_vehicles)}
+    out |= {"loops": loops, "latency_us": _latency(status), **_events(status, t_release)}
+    return {k: finite_or_none(out[k]) for k in SITL_KEYS}
+
+
+def _loop(msgs: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Loop health between the first and the last message of one process (see the module docstring)."""
+    if len(msgs) < 2:
+        return None
+    a, b = msgs[0], msgs[-1]
+    ticks = int(b["loop"]["ticks"]) - int(a["loop"]["ticks"])
+    late = int(b["loop"]["late"]) - int(a["loop"]["late"])
+    sim_s, wall_s = (b["t_ns"] - a["t_ns"]) * 1e-9, (b[_RX] - a[_RX]) * 1e-9
+    return {
+        "ticks": ticks, "late": late, "late_share": late / ticks if ticks > 0 else None,
+        "rate_hz_sim": ticks / sim_s if sim_s > 0 else None, "rate_hz_wall": ticks / wall_s if wall_s > 0 else None,
+    }  # fmt: skip
+
+
+_TIMING = (("supervisor_to_agent", "setpoint_latency_us"), ("telemetry_to_setpoint", "telemetry_to_setpoint_us"),
+           ("agent_compute", "compute_us"))
+
+
+def _latency(status: dict[int, list[dict[str, Any]]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, field_name in _TIMING:
+        per = {i: [x for s in msgs for x in (s.get("timing") or {}).get(field_name, ())] for i, msgs in status.items()}
+        every = [x for xs in per.values() for x in xs]
+        out[name] = _pcts(every) | {"per_vehicle": [_pcts(per[i]) for i in sorted(per)]}
+    return out
+
+
+def _pcts(x: list[float]) -> dict[str, Any]:
+    if not x:
+        return {"p50": None, "p99": None, "n": 0}
+    p50, p99 = np.percentile(np.asarray(x, dtype=float), (50, 99))
+    return {"p50": float(p50), "p99": float(p99), "n": len(x)}
+
+
+def _events(status: dict[int, list[dict[str, Any]]], t_release_ns: int) -> dict[str, list[dict[str, Any]]]:
+    modes: list[dict[str, Any]] = []
+    failsafes: list[dict[str, Any]] = []
+    for i, msgs in sorted(status.items()):
+        prev: tuple[str, str, bool] | None = None
+        for s in msgs:
+            cur = (s["control"], s["mode"], bool(s["armed"]))
+            if cur == prev:
+                continue
+            t_s = round((s["t_ns"] - t_release_ns) * 1e-9, 6)
+            modes.append({"t_s": t_s, "vehicle": i, "control": cur[0], "mode": cur[1], "armed": cur[2]})
+            if prev is not None:
+                if cur[0] in ("hold", "land") and cur[0] != prev[0]:
+                    failsafes.append({"t_s": t_s, "vehicle": i, "event": f"agent {cur[0]}"})
+                if prev[1] == "OFFBOARD" and cur[1] != "OFFBOARD":
+                    failsafes.append({"t_s": t_s, "vehicle": i, "event": f"autopilot left OFFBOARD for {cur[1]}"})
+                if prev[2] and not cur[2]:
+                    failsafes.append({"t_s": t_s, "vehicle": i, "event": "disarmed"})
+            prev = cur
+    modes.sort(key=lambda e: (e["t_s"], e["vehicle"]))
+    failsafes.sort(key=lambda e: (e["t_s"], e["vehicle"]))
+    return {"mode_events": modes, "failsafe_events": failsafes}
 
 
 def _released(t_ns: int, truth: list[dict[str, Any]]) -> bool:

@@ -21,11 +21,15 @@ def _examples() -> list[bm.BusMessage]:
         bm.ObjectState(t_ns=10, seq=1, t_run_ns=0, phase="hold", p_W=V, v_W=V, q_W_O=Q, omega_W=V),
         bm.ObjectReference(t_ns=10, t_run_ns=5, p_W=V, v_W=V, a_W=V, q_W_O=Q, omega_W=V),
         bm.VehicleSetpoint(t_ns=3, vehicle=2, f_e_d_W=V, p_o_W=V, v_o_W=V, a_o_W=V, yaw_d_rad=0.5, n_W=(1.0, 0, 0),
-                           p_ref_W=V, v_ref_W=V),
+                           p_ref_W=V, v_ref_W=V, pub_wall_ns=1_700_000_000_000_000_000),
         bm.AgentStatus(t_ns=4, vehicle=0, control="active", link_state="offboard_active", mode="OFFBOARD",
                        armed=True, offboard=True, link_healthy=True, f_hat_W=V, f_lpf_W=V, f_d_W=V, q_d_WB=Q,
                        thrust_norm=0.5, sigma=0.1, omega_c=3.0, joint_torque_Nm=(0.1, 0.2), timesync_rtt_ns=1000,
-                       loop=bm.LoopStats(ticks=3, late=1, rate_hz_wall=199.0)),
+                       loop=bm.LoopStats(ticks=3, late=1, rate_hz_wall=199.0),
+                       timing=bm.AgentTiming(setpoint_latency_us=(310.5,), telemetry_to_setpoint_us=(800.0, 900.0),
+                                             compute_us=(1500.0, 1400.0))),
+        bm.AutopilotParams(t_ns=4, vehicle=0, params={"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 4.0},
+                           missing=("MPC_THR_HOVER",)),
         bm.FtSample(t_ns=5, vehicle=1, f_S=V),
         bm.ArmState(t_ns=6, vehicle=1, theta_rad=(0.1, -0.2), theta_dot_rad_s=(0.0, 0.0)),
         bm.ArmCommand(t_ns=7, vehicle=1, joint_torque_Nm=(1.0, -1.0)),
@@ -133,3 +137,13 @@ def test_keys_layout_and_parse() -> None:
         TeamKeys("a/b")
     with pytest.raises(ValueError):
         k.alive("intruder")
+
+
+def test_params_and_timing_refuse_non_finite_values() -> None:
+    with pytest.raises(bm.MessageError, match="non-finite"):
+        bm.encode(bm.AutopilotParams(t_ns=1, vehicle=0, params={"COM_OF_LOSS_T": float("nan")}))
+    with pytest.raises(bm.MessageError, match="non-finite"):
+        bm.encode(bm.AgentStatus(t_ns=4, vehicle=0, control="active", link_state="x", mode="OFFBOARD", armed=True,
+                                 offboard=True, link_healthy=True, f_hat_W=V, f_lpf_W=V, f_d_W=V, q_d_WB=Q,
+                                 thrust_norm=0.5, sigma=0.1, omega_c=3.0, joint_torque_Nm=(),
+                                 timing=bm.AgentTiming(compute_us=(1.0, float("inf")))))
