@@ -3,7 +3,10 @@
 Per team size N, the same slowly varying sequence of grasp problems (a ring of vehicles round the
 object, the grasp rotating and the wrench random-walking tick to tick, as in a control loop) goes to
 
-- ours: one persistent :class:`~qmhil.allocation.PyramidAllocator`, set up once, warm-started;
+- ours: one persistent :class:`~qmhil.allocation.PyramidAllocator`, set up once, warm-started; the share
+  of ticks its fast path (dual Newton from the last tick's multipliers) answered is counted;
+- ours without the fast path (``PyramidSettings(fast_path=False)``: exact polish from the last active set,
+  then OSQP), to show what the fast path buys;
 - the exact SOCP, a :class:`~qmhil.allocation.SocpAllocator` (Clarabel) set up every tick;
 - cvxpy with its default solver, the problem compiled once with parameters (optional ``bench`` extra).
 
@@ -19,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from qmhil.allocation import PyramidAllocator, SocpAllocator, local_wrench_matrix
+from qmhil.allocation import PyramidAllocator, PyramidSettings, SocpAllocator, local_wrench_matrix
 from qmhil.allocation.scenarios import GraspProblem, grasp_sequence
 
 __all__ = ["main", "run"]
@@ -33,8 +36,9 @@ def run(sizes: Sequence[int] = (3, 6, 12, 24, 48), n_problems: int = 200, seed: 
 
     Returns one dict per N: ``n_contacts``; ``<method>_median_us``, ``<method>_p99_us`` and
     ``<method>_infeasible`` for method in ``pyramid``, ``clarabel``, ``cvxpy`` (cvxpy entries None when
-    cvxpy is missing); ``gap_max``, ``gap_median`` (relative objective gap of ours vs Clarabel over the
-    problems both solved) and the same ``cvxpy_gap_*``; ``cvxpy_solver``.
+    cvxpy is missing) and ``full`` (ours without the fast path); ``fast_share`` (ticks answered by the
+    fast path); ``gap_max``, ``gap_median`` (relative objective gap of ours vs Clarabel over the problems
+    both solved) and the same ``cvxpy_gap_*``; ``cvxpy_solver``.
     """
     rng = np.random.default_rng(seed)
     cvxpy = _import_cvxpy()
@@ -43,18 +47,23 @@ def run(sizes: Sequence[int] = (3, 6, 12, 24, 48), n_problems: int = 200, seed: 
         problems = grasp_sequence(rng, int(n), int(n_problems))
         mu = problems[0].mu
         ours = PyramidAllocator(int(n), mu, ALPHA_S, ALPHA_N)
+        full = PyramidAllocator(int(n), mu, ALPHA_S, ALPHA_N, settings=PyramidSettings(fast_path=False))
         exact = SocpAllocator(int(n), mu, ALPHA_S, ALPHA_N)
         cvx = _CvxpyDistribution(cvxpy, int(n), mu) if cvxpy is not None else None
         if cvx is not None:
             cvx.solve(problems[0])  # compile (the equivalent of our set-up), untimed
-        times: dict[str, list[int]] = {"pyramid": [], "clarabel": [], "cvxpy": []}
-        objectives: dict[str, list[float | None]] = {"pyramid": [], "clarabel": [], "cvxpy": []}
+        times: dict[str, list[int]] = {"pyramid": [], "full": [], "clarabel": [], "cvxpy": []}
+        objectives: dict[str, list[float | None]] = {"pyramid": [], "full": [], "clarabel": [], "cvxpy": []}
         for problem in problems:
             args = (problem.wrench_W, problem.contact_points_W, problem.normals_W, problem.com_W)
             start = time.perf_counter_ns()
             result = ours.solve(*args)
             times["pyramid"].append(time.perf_counter_ns() - start)
             objectives["pyramid"].append(result.objective if result.feasible else None)
+            start = time.perf_counter_ns()
+            slow = full.solve(*args)
+            times["full"].append(time.perf_counter_ns() - start)
+            objectives["full"].append(slow.objective if slow.feasible else None)
             start = time.perf_counter_ns()
             reference = exact.solve(*args)
             times["clarabel"].append(time.perf_counter_ns() - start)
@@ -65,7 +74,9 @@ def run(sizes: Sequence[int] = (3, 6, 12, 24, 48), n_problems: int = 200, seed: 
                 times["cvxpy"].append(time.perf_counter_ns() - start)
                 objectives["cvxpy"].append(value)
         row: dict[str, Any] = {"n_contacts": int(n), "cvxpy_solver": cvx.solver_name if cvx is not None else None}
-        for method in ("pyramid", "clarabel", "cvxpy"):
+        counts = ours.path_counts
+        row["fast_share"] = counts["fast"] / max(counts["fast"] + counts["full"], 1)
+        for method in ("pyramid", "full", "clarabel", "cvxpy"):
             samples = np.asarray(times[method], dtype=np.float64) / 1e3
             row[f"{method}_median_us"] = float(np.median(samples)) if samples.size else None
             row[f"{method}_p99_us"] = float(np.quantile(samples, 0.99)) if samples.size else None
@@ -97,7 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     solver = next((r["cvxpy_solver"] for r in rows if r["cvxpy_solver"]), "default")
 
     timing = Table(title=f"Solve time per call, µs: median and p99 over {args.problems} consecutive problems")
-    for header in ("N", "ours", "ours p99", "Clarabel", "Clar. p99"):
+    for header in ("N", "ours", "ours p99", "fast %", "no fast", "no f. p99", "Clarabel", "Clar. p99"):
         timing.add_column(header, justify="right")
     if has_cvxpy:
         timing.add_column("cvxpy", justify="right")
@@ -110,9 +121,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         for header in ("cvxpy gap max", "cvxpy gap med", "cvxpy infeas."):
             quality.add_column(header, justify="right")
     for row in rows:
-        cells = [str(row["n_contacts"])] + [
-            _us(row[key]) for key in ("pyramid_median_us", "pyramid_p99_us", "clarabel_median_us", "clarabel_p99_us")
-        ]
+        cells = [str(row["n_contacts"]), _us(row["pyramid_median_us"]), _us(row["pyramid_p99_us"])]
+        cells.append(f"{100.0 * row['fast_share']:.1f}")
+        cells += [_us(row[key]) for key in ("full_median_us", "full_p99_us", "clarabel_median_us", "clarabel_p99_us")]
         if has_cvxpy:
             cells += [_us(row["cvxpy_median_us"]), _us(row["cvxpy_p99_us"])]
         cells.append(f"{row['clarabel_median_us'] / row['pyramid_median_us']:.1f}x")
@@ -130,7 +141,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     console.print(timing)
     console.print(quality)
     console.print(
-        "ours: PyramidAllocator, set up once and warm-started; Clarabel: the exact SOCP set up every tick; "
+        "ours: PyramidAllocator, set up once and warm-started; fast %: ticks its fast path (dual Newton from "
+        "the last multipliers, certified) answered; no fast: the same allocator with the fast path off; Clarabel: the exact SOCP set up every tick; "
         f"cvxpy: compiled once, solver {solver}; ×: Clarabel median / ours median; gap: (objective - "
         "Clarabel's) / Clarabel's over the problems both solved."
     )
