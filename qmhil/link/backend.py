@@ -15,14 +15,15 @@ Backends (:data:`BACKENDS`, ``qmhil agent --autopilot-backend NAME``):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from contextlib import AbstractContextManager, nullcontext
-from typing import Protocol
+from typing import Any, Protocol
 
 from numpy.typing import ArrayLike
 
-from qmhil.link.mavlink_link import AgentLink, AgentLinkConfig, LinkState, Telemetry
+from qmhil.link.mavlink_link import AgentLink, LinkState, ParamValue, Telemetry
 
-__all__ = ["BACKENDS", "AutopilotLink", "open_autopilot_link"]
+__all__ = ["BACKENDS", "AutopilotLink", "link_stats", "open_autopilot_link"]
 
 BACKENDS = ("pymavlink", "mavsdk")
 
@@ -41,6 +42,11 @@ class AutopilotLink(Protocol):
 
     @property
     def last_error(self) -> str | None: ...
+
+    @property
+    def params(self) -> Mapping[str, ParamValue]:
+        """Autopilot parameters read so far (:meth:`request_param`), by name."""
+        ...
 
     def receive(self, datagram: bytes, now_ns: int) -> None: ...
 
@@ -61,14 +67,31 @@ class AutopilotLink(Protocol):
 
     def request_hold(self, now_ns: int) -> None: ...
 
+    def request_param(self, now_ns: int, name: str) -> None: ...
 
-def open_autopilot_link(backend: str, config: AgentLinkConfig) -> AbstractContextManager[AutopilotLink]:
-    """The link for ``backend`` (one of :data:`BACKENDS`) as a context manager that releases it."""
+
+def open_autopilot_link(backend: str, link: AgentLink) -> AbstractContextManager[AutopilotLink]:
+    """The link for ``backend`` (one of :data:`BACKENDS`) as a context manager that releases it.
+
+    ``link`` is the agent's pymavlink link: used as is for ``pymavlink``; for ``mavsdk`` a
+    :class:`~qmhil.link.mavsdk_backend.MavsdkLink` for the same vehicle, timing and telemetry rates
+    (``link.config``) takes its place.
+    """
     if backend == "pymavlink":
-        link: AutopilotLink = AgentLink(config)
-        return nullcontext(link)
+        chosen: AutopilotLink = link
+        return nullcontext(chosen)
     if backend == "mavsdk":
         from qmhil.link.mavsdk_backend import MavsdkLink, MavsdkLinkConfig
 
-        return MavsdkLink(MavsdkLinkConfig.from_agent_config(config))
+        return MavsdkLink(MavsdkLinkConfig.from_agent_config(link.config))
     raise ValueError(f"unknown autopilot backend {backend!r} (expected one of {', '.join(BACKENDS)})")
+
+
+def link_stats(link: AutopilotLink) -> dict[str, Any]:
+    """Backend-specific counters for the process's stats line (the pymavlink link's: its codec errors)."""
+    stats = getattr(link, "stats", None)
+    if callable(stats):
+        extra: dict[str, Any] = stats()
+        return extra
+    codec_stats = getattr(link, "codec_stats", None)
+    return {"bad_packets": codec_stats.bad_total} if codec_stats is not None else {}

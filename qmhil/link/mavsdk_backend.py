@@ -13,8 +13,9 @@ heartbeat protocol's rule), and MAVSDK's own 20 Hz re-sends of the last setpoint
 exactly as with the pymavlink backend instead of being masked (reference P14).
 
 Threads: MAVSDK calls that wait for an answer (discovery, SET_MESSAGE_INTERVAL via ``set_rate_*``,
-``Offboard.start``, ``Action.arm/land/hold``) run one at a time on a worker thread; the agent's thread
-only queues them and reads their results in :meth:`tick`, so the control loop never waits on an ACK.
+``Offboard.start``, ``Action.arm/land/hold``) run one at a time on a worker thread, parameter reads
+(:meth:`request_param`, MAVSDK's Param plugin) on a second one so they never delay the offboard entry;
+the agent's thread only queues them and reads their results, so the control loop never waits on an ACK.
 Telemetry callbacks (MAVSDK's callback thread) write into a lock-protected snapshot.
 
 Setpoints: ``Offboard.set_attitude`` takes ZYX Euler angles in degrees (float32) and thrust 0..1, the
@@ -50,7 +51,7 @@ import queue
 import struct
 import sys
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
@@ -59,7 +60,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qmhil.link.codec import mavlink
-from qmhil.link.mavlink_link import AgentLinkConfig, LinkState, Telemetry
+from qmhil.link.mavlink_link import AgentLinkConfig, LinkState, ParamValue, Telemetry
 from qmhil.link.px4_modes import describe_custom_mode
 from qmhil.rotations import quat_to_rot, rot_to_rpy
 
@@ -152,6 +153,12 @@ class MavsdkLink:
         self._telemetry_plugin: Any = None
         self._jobs: queue.Queue[tuple[str, Callable[[], None]] | None] = queue.Queue()
         self._worker: threading.Thread | None = None
+        self._param_jobs: queue.Queue[str | None] = queue.Queue()
+        self._param_worker: threading.Thread | None = None
+        self._param_plugin: Any = None
+        self._params: dict[str, ParamValue] = {}
+        self._params_pending: set[str] = set()
+        self.param_errors: dict[str, str] = {}
         self._closing = threading.Event()
         self._job_busy = False
         self._job_done: tuple[str, bool, str | None] | None = None
@@ -218,18 +225,32 @@ class MavsdkLink:
         self._worker = threading.Thread(target=self._work, name="mavsdk-link", daemon=True)
         self._worker.start()
         self._jobs.put(("discover", self._discover))
+        self._param_worker = threading.Thread(target=self._work_params, name="mavsdk-params", daemon=True)
+        self._param_worker.start()
 
     def close(self) -> None:
         """Stop the worker (its running call ends by MAVSDK's own timeout) and destroy MAVSDK and its threads."""
         self._closing.set()
         self._jobs.put(None)
+        self._param_jobs.put(None)
         worker_done = True
-        if self._worker is not None:
-            self._worker.join(timeout=10.0)
-            worker_done = not self._worker.is_alive()
+        for w in (self._worker, self._param_worker):
+            if w is not None:
+                w.join(timeout=10.0)
+                worker_done = worker_done and not w.is_alive()
         if self._mavsdk is not None and worker_done:
             self._mavsdk.destroy()
-        self._mavsdk = self._system = self._offboard = self._action = None
+        self._mavsdk = self._system = self._offboard = self._action = self._param_plugin = None
+
+    def stats(self) -> dict[str, Any]:
+        """Counters for the agent's stats line."""
+        return {
+            "backend": "mavsdk", "frames_in": self.frames_in, "frames_out": self.frames_out,
+            "resends_dropped": self.resends_dropped, "handover_timeouts": self.handover_timeouts,
+            "setpoints_not_connected": self.setpoints_not_connected, "refusals": dict(self.refusals),
+            "commands": [{"t_s": t * 1e-9, "what": tag, "ok": ok, "error": e} for t, tag, ok, e in self.command_log],
+            "param_errors": dict(self.param_errors),
+        }  # fmt: skip
 
     # ------------------------------------------------------------------ AutopilotLink
     @property
@@ -247,6 +268,11 @@ class MavsdkLink:
     @property
     def setpoints_refused(self) -> int:
         return self._setpoints_refused
+
+    @property
+    def params(self) -> Mapping[str, ParamValue]:
+        with self._lock:
+            return dict(self._params)
 
     @property
     def armed(self) -> bool:
@@ -361,6 +387,14 @@ class MavsdkLink:
     def request_hold(self, now_ns: int) -> None:
         self._submit("hold", lambda: self._action.hold())
 
+    def request_param(self, now_ns: int, name: str) -> None:
+        """Read parameter ``name`` (MAVSDK's Param plugin, on its own worker); the value lands in ``params``."""
+        with self._lock:
+            if name in self._params_pending or self._closing.is_set():
+                return
+            self._params_pending.add(name)
+        self._param_jobs.put(name)
+
     # ------------------------------------------------------------------ state machine (agent thread)
     def _goto(self, state: LinkState, error: str | None = None) -> None:
         with self._lock:
@@ -465,6 +499,37 @@ class MavsdkLink:
                 if tag != "discover":
                     self._job_done = (tag, ok, err)
 
+    def _work_params(self) -> None:
+        while True:
+            name = self._param_jobs.get()
+            if name is None or self._closing.is_set():
+                return
+            value, ptype, err = self._read_param(name)
+            with self._lock:
+                self._params_pending.discard(name)
+                if value is not None:
+                    self._params[name] = ParamValue(name, value, ptype, -1, -1, self._now_ns)
+                    self.param_errors.pop(name, None)
+                elif err is not None:
+                    self.param_errors[name] = err
+
+    def _read_param(self, name: str) -> tuple[float | int | None, int, str | None]:
+        """(value, MAV_PARAM_TYPE, error): REAL32 first, INT32 if MAVSDK says the type is wrong."""
+        plugin = self._param_plugin
+        if plugin is None:
+            return None, 0, None  # no autopilot yet: the caller asks again
+        from mavsdk.plugins.param import ParamError, ParamResult
+
+        try:
+            return float(plugin.get_param_float(name)), M.MAV_PARAM_TYPE_REAL32, None
+        except ParamError as e:
+            if e.result != ParamResult.WRONG_TYPE:
+                return None, 0, str(e)
+        try:
+            return int(plugin.get_param_int(name)), M.MAV_PARAM_TYPE_INT32, None
+        except ParamError as e:
+            return None, 0, str(e)
+
     def _discover(self) -> None:
         while not self._closing.is_set():
             system = self._mavsdk.first_autopilot(self.config.discovery_poll_s)
@@ -474,6 +539,7 @@ class MavsdkLink:
             return
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.offboard import Offboard
+        from mavsdk.plugins.param import Param
         from mavsdk.plugins.telemetry import Telemetry as MavsdkTelemetry
 
         tel = MavsdkTelemetry(system)
@@ -486,6 +552,7 @@ class MavsdkLink:
         self._telemetry_plugin = tel
         self._action = Action(system)
         self._offboard = Offboard(system)
+        self._param_plugin = Param(system)
         self._system = system
 
     def _configure(self) -> None:

@@ -20,7 +20,7 @@ import pytest
 from firmware_mocks.px4 import Px4Mock, Px4MockConfig, VehicleEstimate
 from firmware_mocks.px4_udp import Px4UdpRunner
 from qmhil.link.backend import BACKENDS, AutopilotLink, open_autopilot_link
-from qmhil.link.mavlink_link import AgentLinkConfig, LinkState
+from qmhil.link.mavlink_link import AgentLink, AgentLinkConfig, LinkState
 from qmhil.rotations import quat_to_rot, rot_to_quat, rpy_to_rot
 
 pytest.importorskip("mavsdk")
@@ -84,7 +84,7 @@ def test_attitude_from_quaternion_is_zyx_degrees() -> None:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_backend_engages_offboard_and_reports_telemetry_in_the_same_frames(backend: str) -> None:
-    mock = Px4Mock(Px4MockConfig(sysid=1))
+    mock = Px4Mock(Px4MockConfig(sysid=1, params={"COM_OBL_RC_ACT": 4, "COM_OF_LOSS_T": 0.7}))
     sock = _udp()
     port = sock.getsockname()[1]
     tasks_before = _task_count()
@@ -92,7 +92,7 @@ def test_backend_engages_offboard_and_reports_telemetry_in_the_same_frames(backe
         with Px4UdpRunner(mock, remote=("127.0.0.1", port), state_fn=_tilted_state) as runner:
             remote = runner.address
             t0 = time.monotonic_ns()
-            with open_autopilot_link(backend, AgentLinkConfig(sysid=1, target_sysid=1)) as link:
+            with open_autopilot_link(backend, AgentLink(AgentLinkConfig(sysid=1, target_sysid=1))) as link:
                 assert _pump(link, sock, remote, t0, lambda: link.state == LinkState.OFFBOARD_ACTIVE), link.last_error
                 nav, armed, sp = runner.call(lambda m: (m.nav_state.value, m.armed, m._offboard_sp))
                 assert (nav, armed) == ("OFFBOARD", True)
@@ -112,6 +112,12 @@ def test_backend_engages_offboard_and_reports_telemetry_in_the_same_frames(backe
                 assert np.allclose(tel.p_WB, [1.0, 2.0, -3.0], atol=1e-5)
                 assert np.allclose(tel.v_WB, [0.5, -0.25, 0.125], atol=1e-5)
                 assert link.setpoints_refused == 0
+                # parameters read back (PX4's byte-wise INT32 encoding; MAVSDK checks the type)
+                for name in ("COM_OBL_RC_ACT", "COM_OF_LOSS_T"):
+                    link.request_param(now, name)
+                assert _pump(link, sock, remote, t0, lambda: {"COM_OBL_RC_ACT", "COM_OF_LOSS_T"} <= set(link.params))
+                assert link.params["COM_OBL_RC_ACT"].value == 4 and isinstance(link.params["COM_OBL_RC_ACT"].value, int)
+                assert link.params["COM_OF_LOSS_T"].value == pytest.approx(0.7, abs=1e-6)
                 # a landing request reaches the autopilot
                 link.request_land(now)
                 assert _pump(link, sock, remote, t0, lambda: runner.call(lambda m: m.nav_state.value) != "OFFBOARD")
@@ -157,9 +163,9 @@ def test_mavsdk_resends_do_not_mask_a_stalled_control_law_unless_forwarded(forwa
                 _pump(link, sock, remote, t0, lambda: False, setpoint=False, max_iter=300)
                 nav, accepted = runner.call(lambda m: (m.nav_state.value, m.counters.setpoints_accepted))
                 if forward:
-                    assert nav == "OFFBOARD" and accepted > sent_before  # masked: MAVSDK kept it alive
+                    assert nav == "OFFBOARD" and accepted > sent_before + 10  # masked: MAVSDK kept it alive
                 else:
-                    assert nav == "AUTO.LOITER" and accepted == sent_before
+                    assert nav == "AUTO.LOITER" and accepted <= sent_before + 1  # at most the one in flight
                     assert link.resends_dropped > 0
                     assert link.state == LinkState.LOST
     finally:
