@@ -142,7 +142,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     console.print(quality)
     console.print(
         "ours: PyramidAllocator, set up once and warm-started; fast %: ticks its fast path (dual Newton from "
-        "the last multipliers, certified) answered; no fast: the same allocator with the fast path off; Clarabel: the exact SOCP set up every tick; "
+        "the last multipliers, certified) answered; no fast: the same allocator with the fast path off; "
+        "Clarabel: the exact SOCP set up every tick; "
         f"cvxpy: compiled once, solver {solver}; ×: Clarabel median / ours median; gap: (objective - "
         "Clarabel's) / Clarabel's over the problems both solved."
     )

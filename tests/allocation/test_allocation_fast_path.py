@@ -12,7 +12,12 @@ from qmhil.allocation.scenarios import grasp_sequence
 
 @pytest.mark.parametrize(
     ("n_contacts", "alpha_s", "alpha_n", "slip_margin", "fn_min", "bounded"),
-    [(3, 1.0, 1.0, 0.0, 0.0, False), (3, 1.0, 0.2, 0.3, 1.0, True), (6, 0.5, 2.0, 0.1, 0.0, True), (12, 1.0, 0.5, 0.0, 0.5, False)],
+    [
+        (3, 1.0, 1.0, 0.0, 0.0, False),
+        (3, 1.0, 0.2, 0.3, 1.0, True),
+        (6, 0.5, 2.0, 0.1, 0.0, True),
+        (12, 1.0, 0.5, 0.0, 0.5, False),
+    ],
 )
 def test_fast_path_equals_full_path_on_slowly_varying_wrenches(
     n_contacts: int, alpha_s: float, alpha_n: float, slip_margin: float, fn_min: float, bounded: bool
