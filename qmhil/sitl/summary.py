@@ -51,7 +51,6 @@ SUMMARY_KEYS = (
     "allocation_solve_us_p99", "new_contacts_s", "final_mass_estimate_kg",
 )  # fmt: skip
 SITL_KEYS = (*SUMMARY_KEYS, "loops", "latency_us", "mode_events", "failsafe_events")
-_RX = "_rx_ns"  # the recorder's receive time (log time), added to each kept message
 
 
 @dataclass
@@ -62,6 +61,8 @@ class SitlRecording:
     reference: list[dict[str, Any]] = field(default_factory=list)
     allocation: list[dict[str, Any]] = field(default_factory=list)
     status: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
+    rx_ns: dict[int, int] = field(default_factory=dict)
+    """The recorder's receive time (log time) of each kept truth, allocation and status message, by ``id()``."""
     messages: int = 0
     topics: set[str] = field(default_factory=set)
     closed_cleanly: bool = False
@@ -82,13 +83,17 @@ def read_recording(path: str | Path) -> SitlRecording:
             continue
         rest = parts[2:]
         if rest == ["plant", "truth"]:
-            rec.truth.append(json.loads(data) | {_RX: m.log_time_ns})
+            rec.truth.append(msg := json.loads(data))
         elif rest == ["object", "reference"]:
             rec.reference.append(json.loads(data))
+            continue
         elif rest == ["supervisor", "allocation"]:
-            rec.allocation.append(json.loads(data) | {_RX: m.log_time_ns})
+            rec.allocation.append(msg := json.loads(data))
         elif len(rest) == 3 and rest[0] == "vehicle" and rest[2] == "status" and rest[1].isdigit():
-            rec.status.setdefault(int(rest[1]), []).append(json.loads(data) | {_RX: m.log_time_ns})
+            rec.status.setdefault(int(rest[1]), []).append(msg := json.loads(data))
+        else:
+            continue
+        rec.rx_ns[id(msg)] = m.log_time_ns
     rec.closed_cleanly = r.scan.closed_cleanly
     return rec
 
@@ -142,20 +147,22 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
     t_lo, t_hi = (truth[0]["t_ns"], truth[-1]["t_ns"]) if truth else (0, -1)
     t_release = truth[0]["t_ns"] - truth[0]["t_run_ns"] if truth else 0
     status = {i: [s for s in rec.status.get(i, []) if t_lo <= s["t_ns"] <= t_hi] for i in range(n_vehicles)}
-    loops = {"plant": _loop(truth), "supervisor": _loop([a for a in rec.allocation if t_lo <= a["t_ns"] <= t_hi])}
-    loops |= {f"agent-{i}": _loop(status[i]) for i in range(n_vehicles)}
+    rx = rec.rx_ns
+    loops = {"plant": _loop(truth, rx),
+             "supervisor": _loop([a for a in rec.allocation if t_lo <= a["t_ns"] <= t_hi], rx)}
+    loops |= {f"agent-{i}": _loop(status[i], rx) for i in range(n_vehicles)}
     out |= {"loops": loops, "latency_us": _latency(status), **_events(status, t_release)}
     return {k: finite_or_none(out[k]) for k in SITL_KEYS}
 
 
-def _loop(msgs: list[dict[str, Any]]) -> dict[str, Any] | None:
+def _loop(msgs: list[dict[str, Any]], rx_ns: dict[int, int]) -> dict[str, Any] | None:
     """Loop health between the first and the last message of one process (see the module docstring)."""
     if len(msgs) < 2:
         return None
     a, b = msgs[0], msgs[-1]
     ticks = int(b["loop"]["ticks"]) - int(a["loop"]["ticks"])
     late = int(b["loop"]["late"]) - int(a["loop"]["late"])
-    sim_s, wall_s = (b["t_ns"] - a["t_ns"]) * 1e-9, (b[_RX] - a[_RX]) * 1e-9
+    sim_s, wall_s = (b["t_ns"] - a["t_ns"]) * 1e-9, (rx_ns[id(b)] - rx_ns[id(a)]) * 1e-9
     return {
         "ticks": ticks, "late": late, "late_share": late / ticks if ticks > 0 else None,
         "rate_hz_sim": ticks / sim_s if sim_s > 0 else None, "rate_hz_wall": ticks / wall_s if wall_s > 0 else None,

@@ -12,18 +12,31 @@ import json
 import math
 import os
 import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from sitl_helpers import TRANSPORT, child_pids, kill_all, log_has, loopback_overrides, running, start_sitl, wait_for
+from sitl_helpers import (
+    TRANSPORT,
+    child_env,
+    child_pids,
+    kill_all,
+    log_has,
+    loopback_overrides,
+    running,
+    start_sitl,
+    wait_for,
+)
 
 from qmhil.bus import messages as bm
 from qmhil.config import load_scenario
 from qmhil.recording import Recording
 from qmhil.runner.inprocess import run_scenario
-from qmhil.sitl.summary import SUMMARY_KEYS, read_recording
+from qmhil.sitl.summary import SITL_KEYS, SUMMARY_KEYS, read_recording
 
 pytestmark = pytest.mark.slow
 
@@ -168,3 +181,62 @@ def test_ctrl_c_stops_every_child_and_keeps_a_readable_recording(tmp_path: Path)
         assert rec.messages > 0 and rec.truth
     finally:
         kill_all(proc, tmp_path)
+
+
+def _close(a: Any, b: Any, path: str = "") -> None:
+    """Equal keys and values, floats within 1e-6 relative."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), (path, sorted(set(a) ^ set(b)))
+        for k in a:
+            _close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) and not isinstance(b, bool):
+        assert b == pytest.approx(a, rel=1e-6), path
+    else:
+        assert a == b, path
+
+
+def test_log_summary_reproduces_the_sitl_summary(sitl_run: tuple[int, str, Path]) -> None:
+    _, _, out = sitl_run
+    summary = json.loads((out / "summary.json").read_text())
+    summary.pop("sitl")
+    proc = subprocess.run([sys.executable, "-m", "qmhil.cli", "log", "summary", str(out / "run.mcap"), "--json"],
+                          capture_output=True, env=child_env(), check=False)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
+    _close(summary, json.loads(proc.stdout))
+    assert set(SITL_KEYS) <= set(summary)
+    loops = summary["loops"]
+    for name in ("plant", "supervisor", "agent-0", "agent-1", "agent-2"):
+        assert loops[name]["ticks"] > 0 and loops[name]["rate_hz_wall"] > 0, name
+    for i in range(3):  # node lockstep: the agents tick at their rate of the shared clock, none late
+        assert loops[f"agent-{i}"]["rate_hz_sim"] == pytest.approx(200.0, rel=0.02)
+        assert loops[f"agent-{i}"]["late_share"] < 0.05
+    lat = summary["latency_us"]
+    for path in ("supervisor_to_agent", "telemetry_to_setpoint", "agent_compute"):
+        assert lat[path]["n"] > 100 and 0 < lat[path]["p50"] <= lat[path]["p99"], path
+        assert all(v["n"] > 0 for v in lat[path]["per_vehicle"]), path
+    modes = summary["mode_events"]
+    assert {e["vehicle"] for e in modes if e["mode"] == "OFFBOARD" and e["control"] == "active"} == {0, 1, 2}
+    assert summary["failsafe_events"] == []  # a nominal run
+
+
+def test_recording_times_and_autopilot_readback(sitl_run: tuple[int, str, Path]) -> None:
+    _, _, out = sitl_run
+    sc = load_scenario(TRANSPORT)
+    r = Recording(out / "run.mcap")
+    n = 0
+    for m in r.messages([f"/qmhil/transport/vehicle/{i}/status" for i in range(3)]):
+        assert m.publish_time_ns == m.decoded()["t_ns"]  # publish time: the message's own stamp (plant clock)
+        assert abs(m.log_time_ns - time.time_ns()) < 3600e9  # log time: the recorder's wall-clock receipt
+        n += 1
+    assert n > 0
+    readback = r.metadata()["autopilot.readback"]
+    for i in range(3):  # what each mock was configured with, read back over the MAVLink parameter protocol
+        assert float(readback[f"{i}.COM_OF_LOSS_T"]) == pytest.approx(sc.autopilot.com_of_loss_t_s)
+        assert int(float(readback[f"{i}.COM_OBL_RC_ACT"])) == sc.autopilot.com_obl_rc_act
+        assert f"{i}.missing" not in readback
+    params = [m.decoded() for m in r.messages(["/qmhil/transport/vehicle/0/params"])]
+    assert params and params[-1]["params"]["COM_OF_LOSS_T"] == pytest.approx(sc.autopilot.com_of_loss_t_s)
