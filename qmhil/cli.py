@@ -89,7 +89,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="override a scenario field, e.g. --set behavior.adapt=false")
     r.add_argument("--quiet", action="store_true", help="no progress display, no summary print")
     b = sub.add_parser("bench", help="benchmarks (medians and p99s against their references)")
-    b.add_argument("what", choices=["allocation", "run", "log"])
+    b.add_argument("what", choices=["allocation", "run", "log", "sitl"])
     b.add_argument("rest", nargs=argparse.REMAINDER)
     _add_log_commands(sub)
     _add_process_commands(sub)
