@@ -118,6 +118,9 @@ class _Vehicle:
     grasp_O: Arr
     normal_O: Arr
     fext: pin.StdVec_Force = field(repr=False)
+    # per-link constants of the joint-torque model, as Python floats (the loop runs every step)
+    links: tuple[tuple[float, float, float, float], ...] = ()  # (torque limit, viscous, lower, upper)
+    lag_alpha: float = 0.0  # motor lag factor 1 − exp(−dt/τ) at the plant rate
 
 
 class Plant:
@@ -134,8 +137,12 @@ class Plant:
             fext = pin.StdVec_Force()
             for _ in range(qm.model.njoints):
                 fext.append(pin.Force.Zero())
-            vs.append(_Vehicle(v, qm, rotor_layout(v.rotors), np.asarray(v.grasp_point_O_m, float),
-                               n / np.linalg.norm(n), fext))
+            lay = rotor_layout(v.rotors)
+            links = tuple((float(lk.torque_limit_Nm), float(lk.viscous_friction_Nms), float(lk.lower_rad),
+                           float(lk.upper_rad)) for lk in v.links)
+            alpha = 1.0 - math.exp(-self.dt_s / lay.time_constant_s)
+            vs.append(_Vehicle(v, qm, lay, np.asarray(v.grasp_point_O_m, float), n / np.linalg.norm(n), fext,
+                               links, alpha))
         self.vehicles: tuple[_Vehicle, ...] = tuple(vs)
         o = scenario.object
         self.object_inertia = _object_inertia(o.shape, o.size_m, o.mass_kg, o.inertia_kgm2)
@@ -146,6 +153,7 @@ class Plant:
         self._env_points_O = _env_points(o.shape, o.size_m)
         self._env_radius = o.size_m[0] if o.shape == "sphere" else 0.0
         self._gravity = np.array([0.0, 0.0, 9.81])
+        self._noise = self._noise_layout()
 
     # ------------------------------------------------------------------------------------- initial
     def initial_state(self, preload_forces_O: Arr | None = None) -> PlantState:
@@ -234,41 +242,45 @@ class Plant:
         model, data = veh.qm.model, veh.qm.data
         lay = veh.rotors
         target = command_to_thrust(np.where(np.isfinite(u), u, 0.0), lay)
-        alpha = 1.0 - math.exp(-dt / lay.time_constant_s)
-        thrust = vs.rotor_thrust_N + alpha * (target - vs.rotor_thrust_N)
+        thrust = vs.rotor_thrust_N + veh.lag_alpha * (target - vs.rotor_thrust_N)
         w = lay.wrench(thrust)
         fext = veh.fext
         fext[BASE_JOINT] = pin.Force(np.array([0.0, 0.0, -w[0]]), w[1:4].copy())
         j = veh.qm.ee_joint
-        R_j = data.oMi[j].rotation
+        oMj = data.oMi[j]
+        R_j = oMj.rotation
         f_loc = R_j.T @ f_e_W
-        r_loc = R_j.T @ (p_e - data.oMi[j].translation)
+        r_loc = R_j.T @ (p_e - oMj.translation)
         fext[j] = pin.Force(f_loc, cross3(r_loc, f_loc))
         tau = np.zeros(model.nv)
-        theta = vs.q[6:]
-        theta_dot = vs.v[6:]
-        for k, link in enumerate(veh.cfg.links):
-            t_in = float(tau_arm[k])
-            lim = link.torque_limit_Nm
+        theta = vs.q[6:].tolist()
+        theta_dot = vs.v[6:].tolist()
+        tau_in = tau_arm.tolist()
+        for k, (lim, visc, lower, upper) in enumerate(veh.links):
+            t_in = tau_in[k]
             t_k = min(max(t_in, -lim), lim) if math.isfinite(t_in) else 0.0
-            t_k -= link.viscous_friction_Nms * theta_dot[k]
-            if theta[k] > link.upper_rad:
-                t_k -= _JOINT_LIMIT_STIFFNESS * (theta[k] - link.upper_rad) + _JOINT_LIMIT_DAMPING * theta_dot[k]
-            elif theta[k] < link.lower_rad:
-                t_k -= _JOINT_LIMIT_STIFFNESS * (theta[k] - link.lower_rad) + _JOINT_LIMIT_DAMPING * theta_dot[k]
+            t_k -= visc * theta_dot[k]
+            if theta[k] > upper:
+                t_k -= _JOINT_LIMIT_STIFFNESS * (theta[k] - upper) + _JOINT_LIMIT_DAMPING * theta_dot[k]
+            elif theta[k] < lower:
+                t_k -= _JOINT_LIMIT_STIFFNESS * (theta[k] - lower) + _JOINT_LIMIT_DAMPING * theta_dot[k]
             tau[6 + k] = t_k
         # RK4 with the inputs held over the period; every joint here is a vector-space joint
-        # (translation, ZYX angles, revolute), so q integrates as q + v dt.
+        # (translation, ZYX angles, revolute), so q integrates as q + v dt. (pin.aba returns a new
+        # array each call, so its results are kept without copying.)
+        aba = pin.aba
+        half = 0.5 * dt
         q0, v0 = vs.q, vs.v
-        a1 = np.array(pin.aba(model, data, q0, v0, tau, fext))
-        v2 = v0 + 0.5 * dt * a1
-        a2 = np.array(pin.aba(model, data, q0 + 0.5 * dt * v0, v2, tau, fext))
-        v3 = v0 + 0.5 * dt * a2
-        a3 = np.array(pin.aba(model, data, q0 + 0.5 * dt * v2, v3, tau, fext))
+        a1 = aba(model, data, q0, v0, tau, fext)
+        v2 = v0 + half * a1
+        a2 = aba(model, data, q0 + half * v0, v2, tau, fext)
+        v3 = v0 + half * a2
+        a3 = aba(model, data, q0 + half * v2, v3, tau, fext)
         v4 = v0 + dt * a3
-        a4 = np.array(pin.aba(model, data, q0 + dt * v3, v4, tau, fext))
-        q_new = q0 + (dt / 6.0) * (v0 + 2.0 * v2 + 2.0 * v3 + v4)
-        v_new = v0 + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        a4 = aba(model, data, q0 + dt * v3, v4, tau, fext)
+        sixth = dt / 6.0
+        q_new = q0 + sixth * (v0 + 2.0 * v2 + 2.0 * v3 + v4)
+        v_new = v0 + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         return VehicleState(q_new, v_new, thrust, a1)
 
     def _grasp_contact(self, c: ContactState, n_O: Arr, p_e: Arr, v_e: Arr, p_o: Arr, v_o: Arr, R_o: Arr,
@@ -356,9 +368,12 @@ class Plant:
 
     # ------------------------------------------------------------------------------------- sensors
     def sense(self, s: PlantState, rng: np.random.Generator) -> tuple[list[VehicleSensors], ObjectMocap]:
-        nz = self.sc.noise
+        # All noise of this call in one draw, consumed in the order the per-sensor draws were made
+        # (``rng.normal(0, σ, k)`` is ``σ · standard_normal(k)``: the same numbers, one call).
+        scales, slices = self._noise
+        z = rng.standard_normal(scales.size) * scales
         out = []
-        for veh, vs, c in zip(self.vehicles, s.vehicles, s.contacts, strict=True):
+        for veh, vs, c, sl in zip(self.vehicles, s.vehicles, s.contacts, slices, strict=True):
             model, data = veh.qm.model, veh.qm.data
             pin.forwardKinematics(model, data, vs.q, vs.v)
             pin.updateFramePlacement(model, data, veh.qm.ee_frame)
@@ -367,27 +382,55 @@ class Plant:
             R_ee = data.oMf[veh.qm.ee_frame].rotation
             accel = R.T @ (vs.a[:3] - self._gravity)
             q_att = rot_to_quat(R)
-            if nz.attitude_std_rad > 0:
-                dth = rng.normal(0.0, nz.attitude_std_rad, 3)
+            att, gyro, acc, pos, vel, th, thd, ft = sl
+            if att is not None:
+                dth = z[att]
                 q_att = quat_mul(q_att, np.array([1.0, *(0.5 * dth)]))
                 q_att /= np.linalg.norm(q_att)
-            m = veh.qm.n_arm
             out.append(VehicleSensors(
                 t_ns=s.t_ns,
                 q_WB=q_att,
-                omega_B=omega + rng.normal(0.0, nz.gyro_std_rad_s, 3),
-                accel_B=accel + rng.normal(0.0, nz.accel_std_m_s2, 3),
-                p_WB=vs.q[:3] + rng.normal(0.0, nz.position_std_m, 3),
-                v_WB=vs.v[:3] + rng.normal(0.0, nz.position_std_m * 10, 3),
-                theta=vs.q[6:] + rng.normal(0.0, nz.joint_std_rad, m),
-                theta_dot=vs.v[6:] + rng.normal(0.0, nz.joint_std_rad * 10, m),
-                ft_S=R_ee.T @ c.f_e_W + rng.normal(0.0, nz.ft_std_N, 3),
+                omega_B=omega + z[gyro],
+                accel_B=accel + z[acc],
+                p_WB=vs.q[:3] + z[pos],
+                v_WB=vs.v[:3] + z[vel],
+                theta=vs.q[6:] + z[th],
+                theta_dot=vs.v[6:] + z[thd],
+                ft_S=R_ee.T @ c.f_e_W + z[ft],
             ))
         o = s.object
         R_o = quat_to_rot(o.q_WO)
-        mocap = ObjectMocap(s.t_ns, o.p_W + rng.normal(0.0, nz.position_std_m, 3), o.v_W.copy(), o.q_WO.copy(),
-                            R_o @ o.omega_O)
+        mocap = ObjectMocap(s.t_ns, o.p_W + z[-3:], o.v_W.copy(), o.q_WO.copy(), R_o @ o.omega_O)
         return out, mocap
+
+    def _noise_layout(self) -> tuple[Arr, list[tuple[slice | None, ...]]]:
+        """Standard deviations of one :meth:`sense` call's noise, in draw order, and each vehicle's
+        slices (attitude (or None when off), gyro, accel, position, velocity, θ, θ̇, F/T); the object's
+        position noise is last."""
+        nz = self.sc.noise
+        stds: list[float] = []
+        slices: list[tuple[slice | None, ...]] = []
+
+        def take(k: int, std: float) -> slice:
+            start = len(stds)
+            stds.extend([std] * k)
+            return slice(start, start + k)
+
+        for veh in self.vehicles:
+            m = veh.qm.n_arm
+            att = take(3, nz.attitude_std_rad) if nz.attitude_std_rad > 0 else None
+            slices.append((
+                att,
+                take(3, nz.gyro_std_rad_s),
+                take(3, nz.accel_std_m_s2),
+                take(3, nz.position_std_m),
+                take(3, nz.position_std_m * 10),
+                take(m, nz.joint_std_rad),
+                take(m, nz.joint_std_rad * 10),
+                take(3, nz.ft_std_N),
+            ))
+        take(3, nz.position_std_m)
+        return np.asarray(stds, dtype=np.float64), slices
 
     # ------------------------------------------------------------------------------------- truth
     def ee_positions(self, s: PlantState) -> list[Arr]:
