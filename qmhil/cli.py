@@ -119,6 +119,9 @@ def _add_process_commands(sub: Any) -> None:
     a = common("agent", "one vehicle's companion computer: force estimate, admittance, QM control, MAVLink")
     a.add_argument("--vehicle", type=int, required=True, help="vehicle index (0-based)")
     a.add_argument("--connect", help=connect_help)
+    backend_help = ("the agent's autopilot link: pymavlink (our MAVLink endpoint, default) or mavsdk "
+                    "(MAVSDK 4.x offboard attitude)")
+    a.add_argument("--autopilot-backend", choices=("pymavlink", "mavsdk"), default="pymavlink", help=backend_help)
     pl = common("plant", "SITL physics behind PX4's simulator interface (TCP 4560+i), devices on Zenoh")
     pl.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     pl.add_argument("--duration", type=float, help="stop after this much scenario time (default: run until stopped)")
@@ -136,6 +139,8 @@ def _add_process_commands(sub: Any) -> None:
     st.add_argument("--quiet", action="store_true", help="no live display, no summary print")
     st.add_argument("--no-node-lockstep", action="store_true",
                     help="supervisor and agents free-run against the paced clock (the plant waits for autopilots only)")
+    st.add_argument("--autopilot-backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
+                    help=backend_help + "; passed to every agent")
 
 
 def _dispatch_process(args: argparse.Namespace) -> int:
@@ -151,7 +156,7 @@ def _dispatch_process(args: argparse.Namespace) -> int:
     if args.command == "agent":
         from qmhil.procs import agent
 
-        return agent.main(sc, args.vehicle, endpoint=args.connect)
+        return agent.main(sc, args.vehicle, endpoint=args.connect, autopilot_backend=args.autopilot_backend)
     if args.command == "plant":
         from qmhil.procs import plant
 
@@ -165,7 +170,8 @@ def _dispatch_process(args: argparse.Namespace) -> int:
         from qmhil.sitl import orchestrator
 
         return orchestrator.main(sc, set_args=args.set, out=args.out, duration_s=args.duration, speed=args.speed,
-                                 quiet=args.quiet, node_lockstep=not args.no_node_lockstep)
+                                 quiet=args.quiet, node_lockstep=not args.no_node_lockstep,
+                                 autopilot_backend=args.autopilot_backend)
     raise AssertionError(args.command)
 
 

@@ -196,6 +196,7 @@ class MavsdkLink:
         self.setpoints_not_connected = 0
         self.refusals: dict[str, int] = {}
         self.command_log: list[tuple[int, str, bool, str | None]] = []
+        self._safety_tries: dict[str, int] = {}
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> MavsdkLink:
@@ -309,6 +310,13 @@ class MavsdkLink:
             self.command_log.append((now_ns, tag, ok, err))
             if not ok:
                 self._last_error = f"{tag}: {err}"
+                tries = self._safety_tries.get(tag, 0)
+                if tag in ("land", "hold") and tries < self.config.retries:  # a safety request is not dropped
+                    self._safety_tries[tag] = tries + 1
+                    self._submit(tag, self._action_call(tag))
+                    busy = True
+            elif tag in ("land", "hold"):
+                self._safety_tries.pop(tag, None)
         self._step_state(now_ns, done, busy)
 
     def outbox(self) -> list[bytes]:
@@ -382,10 +390,12 @@ class MavsdkLink:
         return True
 
     def request_land(self, now_ns: int) -> None:
-        self._submit("land", lambda: self._action.land())
+        """``Action.land()`` on the worker (retried up to ``retries`` times if MAVSDK reports a failure)."""
+        self._submit("land", self._action_call("land"))
 
     def request_hold(self, now_ns: int) -> None:
-        self._submit("hold", lambda: self._action.hold())
+        """``Action.hold()`` on the worker (retried like :meth:`request_land`)."""
+        self._submit("hold", self._action_call("hold"))
 
     def request_param(self, now_ns: int, name: str) -> None:
         """Read parameter ``name`` (MAVSDK's Param plugin, on its own worker); the value lands in ``params``."""
@@ -498,6 +508,14 @@ class MavsdkLink:
                 self._job_busy = False
                 if tag != "discover":
                     self._job_done = (tag, ok, err)
+
+    def _action_call(self, tag: str) -> Callable[[], None]:
+        def call() -> None:
+            if self._action is None:
+                raise RuntimeError("no autopilot discovered yet")
+            getattr(self._action, tag)()
+
+        return call
 
     def _work_params(self) -> None:
         while True:

@@ -33,6 +33,7 @@ from qmhil.bus.messages import vec
 from qmhil.bus.session import Bus, Wakeup
 from qmhil.config import ConfigError, Scenario
 from qmhil.control.qm_force import Telemetry
+from qmhil.link.backend import AutopilotLink, link_stats, open_autopilot_link
 from qmhil.link.codec import mavlink
 from qmhil.link.mavlink_link import AgentLink, AgentLinkConfig
 from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
@@ -63,7 +64,8 @@ class AgentParams:
     """SET_MESSAGE_INTERVAL requests (Hz, 0 = off): what the control law uses, nothing it does not."""
 
 
-def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, params: AgentParams | None = None) -> int:
+def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, params: AgentParams | None = None,
+         autopilot_backend: str = "pymavlink") -> int:
     sc = scenario
     if not 0 <= vehicle < len(sc.vehicles):
         raise ConfigError(f"--vehicle {vehicle}: the scenario has {len(sc.vehicles)} vehicles")
@@ -71,7 +73,9 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     net = sc.network
     role = f"agent {vehicle}"
     logic = AgentLogic(sc, vehicle)
-    link = AgentLink(AgentLinkConfig(sysid=vehicle + 1, target_sysid=vehicle + 1, telemetry_hz=dict(p.telemetry_hz)))
+    pymavlink_link = AgentLink(AgentLinkConfig(sysid=vehicle + 1, target_sysid=vehicle + 1,
+                                               telemetry_hz=dict(p.telemetry_hz)))
+    chosen_link = open_autopilot_link(autopilot_backend, pymavlink_link)  # pymavlink or MAVSDK
     period_ns = round(1e9 / sc.rates.agent_hz)
     meter = LoopMeter(period_ns)
     timer = AgentTimer()  # latencies and compute time, carried in the status
@@ -85,7 +89,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     counters = {"stale_inputs": 0, "ticks_wait": 0, "ticks_hold": 0, "udp_in": 0, "udp_out": 0, "land_requests": 0,
                 "reanswers": 0}
     try:
-        with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus:
+        with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus, chosen_link as link:
             k = bus.keys
             sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=timer.on_setpoint)
             ft_in = bus.latest(k.ft(vehicle), bm.FtSample)
@@ -96,7 +100,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             sup_watch = bus.watch_liveliness("supervisor")
             sup_seen = False
             bus.token("agent", vehicle)
-            log(role, f"MAVLink udp {udp.getsockname()[1]} -> {remote[1]}; waiting for the plant clock")
+            log(role, f"MAVLink udp {udp.getsockname()[1]} -> {remote[1]} ({autopilot_backend}); "
+                      "waiting for the plant clock")
             state: AgentState | None = None
             out: AgentOutput | None = None
             control: Control = "wait"
@@ -202,7 +207,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     emit_stats("agent", vehicle, {
         "loop": meter.as_dict(), "link_state": link.state.value, "link_error": link.last_error,
         "setpoints_sent": link.setpoints_sent, "setpoints_refused": link.setpoints_refused,
-        "bad_packets": link.codec_stats.bad_total, **counters,
+        **link_stats(link), **counters,
     })  # fmt: skip
     return 0
 
@@ -211,7 +216,7 @@ def _fresh(t_ns: int | None, now: int, ttl_s: float) -> bool:
     return t_ns is not None and abs(now - t_ns) <= ttl_s * 1e9
 
 
-def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float], link: AgentLink, tel: Any,
+def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float], link: AutopilotLink, tel: Any,
             out: AgentOutput | None, state: AgentState | None, counters: dict[str, int],
             meter: LoopMeter, timing: bm.AgentTiming) -> bm.AgentStatus:
     z3 = (0.0, 0.0, 0.0)

@@ -104,7 +104,7 @@ class RunOutcome:
 
 def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_dir: Path, speed: float,
                    python: str = sys.executable, node_lockstep: bool = True,
-                   duration_s: float | None = None) -> list[Child]:
+                   duration_s: float | None = None, autopilot_backend: str = "pymavlink") -> list[Child]:
     """The processes of a SITL run, in start order."""
     base = [python, "-m", "qmhil.cli"]
     sets = [a for s in set_args for a in ("--set", s)]
@@ -119,7 +119,8 @@ def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_di
     kids += [Child(f"px4-mock-{i}", "px4-mock",
                    [python, "-m", "qmhil.sitl.px4_sitl", scenario_path, "--instance", str(i), *sets])
              for i in range(n)]  # fmt: skip
-    kids += [Child(f"agent-{i}", "agent", base + ["agent", scenario_path, *sets, "--vehicle", str(i)])
+    kids += [Child(f"agent-{i}", "agent", base + ["agent", scenario_path, *sets, "--vehicle", str(i),
+                                                  "--autopilot-backend", autopilot_backend])
              for i in range(n)]  # fmt: skip
     kids.append(Child("supervisor", "supervisor", base + ["supervisor", scenario_path, *sets]))
     return kids
@@ -127,7 +128,8 @@ def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_di
 
 def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Path | None = None,
          duration_s: float | None = None, speed: float = 1.0, quiet: bool = False,
-         startup_timeout_s: float = 120.0, run_timeout_s: float | None = None, node_lockstep: bool = True) -> int:
+         startup_timeout_s: float = 120.0, run_timeout_s: float | None = None, node_lockstep: bool = True,
+         autopilot_backend: str = "pymavlink") -> int:
     """Run ``scenario`` (loaded from ``scenario.source`` with ``set_args`` overrides) as processes."""
     sc = scenario
     if not sc.source:
@@ -142,7 +144,7 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
         stale.unlink(missing_ok=True)
     err = Console(stderr=True)
     kids = child_commands(sc, sc.source, list(set_args or []), out_dir, speed, node_lockstep=node_lockstep,
-                          duration_s=duration)
+                          duration_s=duration, autopilot_backend=autopilot_backend)
     timeout = run_timeout_s if run_timeout_s is not None else 60.0 + 30.0 * duration / speed
     wall0 = time.monotonic()
     with _interrupt_flag() as interrupted:
@@ -299,6 +301,10 @@ def _stop_all(kids: list[Child]) -> None:
             f.close()
 
 
+def _flag_value(argv: list[str], flag: str) -> str | None:
+    return argv[argv.index(flag) + 1] if flag in argv[:-1] else None
+
+
 def _signal_group(c: Child, sig: signal.Signals) -> None:
     """Signal the child's process group (its own session); only while the child is unreaped, so its
     pid (= the group id) cannot have been reused."""
@@ -368,6 +374,7 @@ def _summary(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, sp
         "sitl": {
             "ended": outcome.ended, "reason": outcome.reason, "speed": speed, "requested_duration_s": duration,
             "node_lockstep": "--no-node-lockstep" not in next(c for c in kids if c.role == "plant").argv,
+            "autopilot_backend": _flag_value(next(c for c in kids if c.role == "agent").argv, "--autopilot-backend"),
             "wall_s": round(wall_s, 3), "processes_started": sum(1 for c in kids if c.popen is not None),
             "recording": recording, "loops": _loops(processes), "latency_us": _latency(processes),
             "processes": processes,
