@@ -9,6 +9,12 @@ itself (denser facets round the shear) makes nearly parallel facets, on which OS
 thousands of iterations; so the QP is used for what it does well, finding the active constraints, and
 the answer is then made exact:
 
+0. *Fast path* (:mod:`qmhil.allocation._dual`): Newton's method on the 6-dimensional dual, started
+   from the previous tick's wrench multipliers. Each contact's primal response is a closed-form
+   projection onto its exact (truncated) cone, so every iterate is feasible; each Newton step is the KKT
+   solve for the active set the multipliers imply. It is accepted only when the wrench is met and the
+   duality gap certifies optimality; in the benchmark's slowly varying sequences it answers every tick
+   (``last_path`` / ``path_counts`` tell). Otherwise the steps below run.
 1. *Polish* (:mod:`qmhil.allocation._exact`): with that active set (contacts on their cone, normal
    forces at a bound, unloaded contacts), Newton's method on the KKT system with the cone built into
    the parametrisation gives the exact SOCP optimum; every KKT condition of the full problem is then
