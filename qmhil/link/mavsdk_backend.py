@@ -33,7 +33,9 @@ the setpoint leaves before the agent's arm command — the order the SITL plant'
 Telemetry, in the pymavlink backend's frames (:class:`~qmhil.link.mavlink_link.Telemetry`): attitude
 quaternion (w, x, y, z; body FRD → NED) and body rates (FRD, rad/s), both from ATTITUDE_QUATERNION;
 local position and velocity NED from LOCAL_POSITION_NED; armed, flight mode, landed state. Samples are
-stamped with the agent's clock when they arrive, like AgentLink does. Link health is the age, on the
+stamped with the agent's clock when they arrive, like AgentLink does; MAVSDK dispatches them on its own
+thread, so :meth:`telemetry` first waits (bounded, counted) until the callbacks of every attitude and
+position frame already handed to MAVSDK have run. Link health is the age, on the
 agent's clock, of the autopilot's last HEARTBEAT (read from the frame headers as they pass), not
 MAVSDK's wall-clock connection timeout, which a slower-than-real-time SITL would trip.
 
@@ -72,6 +74,11 @@ _NS = 1_000_000_000
 _SP_MAX_GAP_NS = 500_000_000
 _MSG_HEARTBEAT = 0
 _MSG_SET_ATTITUDE_TARGET = M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+_TEL_SLOTS = {
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: (0, 2),  # MAVSDK: a quaternion and a body-rate callback
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (1,),
+    M.MAVLINK_MSG_ID_ATTITUDE: (2,),  # MAVSDK: a body-rate callback (the Euler one is not subscribed)
+}
 
 # MAVSDK's FlightMode names → the PX4 mode names AgentLink reports (px4_modes.describe_custom_mode)
 _MODE_NAMES = {
@@ -104,8 +111,9 @@ class MavsdkLinkConfig:
     auto_engage: bool = True
     forward_auto_resends: bool = False
     """Let MAVSDK's own 20 Hz re-sends of the last setpoint through (they mask a stalled control law)."""
-    handover_timeout_s: float = 0.01
-    """Wall time :meth:`MavsdkLink.outbox` waits for MAVSDK to hand over a setpoint's bytes."""
+    handover_timeout_s: float = 0.025
+    """Wall time :meth:`MavsdkLink.outbox` waits for MAVSDK to hand over a setpoint's bytes, and
+    :meth:`MavsdkLink.telemetry` for MAVSDK's callbacks of the telemetry already received."""
     discovery_poll_s: float = 0.5
 
     def __post_init__(self) -> None:
@@ -161,7 +169,7 @@ class MavsdkLink:
         self.param_errors: dict[str, str] = {}
         self._closing = threading.Event()
         self._job_busy = False
-        self._job_done: tuple[str, bool, str | None] | None = None
+        self._jobs_done: list[tuple[str, bool, str | None]] = []
         self._configured = False
         self._state_deadline_ns: int | None = None
         self._state_attempts = 0
@@ -173,6 +181,9 @@ class MavsdkLink:
         self.resends_dropped = 0
         self.frames_out = 0
         self.frames_in = 0
+        self.telemetry_handover_timeouts = 0
+        self._tel_in = [0, 0, 0]  # ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE (+QUATERNION) frames passed in
+        self._tel_cb = [0, 0, 0]  # quaternion, position/velocity, body-rate callbacks seen
         # telemetry (MAVSDK's callback thread and receive())
         self._hb_ns: int | None = None
         self._autopilot: int | None = None
@@ -248,6 +259,7 @@ class MavsdkLink:
         return {
             "backend": "mavsdk", "frames_in": self.frames_in, "frames_out": self.frames_out,
             "resends_dropped": self.resends_dropped, "handover_timeouts": self.handover_timeouts,
+            "telemetry_handover_timeouts": self.telemetry_handover_timeouts,
             "setpoints_not_connected": self.setpoints_not_connected, "refusals": dict(self.refusals),
             "commands": [{"t_s": t * 1e-9, "what": tag, "ok": ok, "error": e} for t, tag, ok, e in self.command_log],
             "param_errors": dict(self.param_errors),
@@ -292,8 +304,14 @@ class MavsdkLink:
         self._now_ns = int(now_ns)
         for msgid, sysid, compid, payload in _frames(datagram):
             self.frames_in += 1
-            if msgid == _MSG_HEARTBEAT and sysid == self.config.target_sysid and compid == self.config.target_compid:
+            if sysid != self.config.target_sysid or compid != self.config.target_compid:
+                continue
+            if msgid == _MSG_HEARTBEAT:
                 self._note_heartbeat(payload, int(now_ns))
+            elif msgid in _TEL_SLOTS:
+                with self._lock:
+                    for slot in _TEL_SLOTS[msgid]:
+                        self._tel_in[slot] += 1
         m = self._mavsdk
         if m is not None:
             m.pass_received_raw_bytes(bytes(datagram))
@@ -303,10 +321,10 @@ class MavsdkLink:
         now_ns = int(now_ns)
         self._now_ns = now_ns
         with self._lock:
-            done, self._job_done = self._job_done, None
+            finished, self._jobs_done = self._jobs_done, []
             busy = self._job_busy or not self._jobs.empty()
-        if done is not None:
-            tag, ok, err = done
+        done = finished[-1] if finished else None
+        for tag, ok, err in finished:
             self.command_log.append((now_ns, tag, ok, err))
             if not ok:
                 self._last_error = f"{tag}: {err}"
@@ -335,7 +353,13 @@ class MavsdkLink:
             self._goto(LinkState.PRESTREAM if self.link_healthy(now_ns) else LinkState.WAIT_HEARTBEAT)
 
     def telemetry(self, now_ns: int) -> Telemetry:
+        """The snapshot, once MAVSDK has dispatched the telemetry received so far (bounded wait), so the
+        control law sees the same newest sample the pymavlink backend would."""
         with self._lock:
+            caught_up = self._lock.wait_for(self._telemetry_dispatched, timeout=self.config.handover_timeout_s)
+            if not caught_up:
+                self.telemetry_handover_timeouts += 1
+                self._tel_cb = list(self._tel_in)  # resynchronise: a callback MAVSDK dropped is not waited for again
             return Telemetry(
                 t_ns=now_ns, state=self._state, link_healthy=self.link_healthy(now_ns), heartbeat_ns=self._hb_ns,
                 autopilot=self._autopilot, base_mode=self._base_mode, custom_mode=self._custom_mode,
@@ -507,7 +531,7 @@ class MavsdkLink:
             with self._lock:
                 self._job_busy = False
                 if tag != "discover":
-                    self._job_done = (tag, ok, err)
+                    self._jobs_done.append((tag, ok, err))
 
     def _action_call(self, tag: str) -> Callable[[], None]:
         def call() -> None:
@@ -611,12 +635,14 @@ class MavsdkLink:
         if np.all(np.isfinite(v)) and abs(np.linalg.norm(v) - 1.0) < 0.01:
             with self._lock:
                 self._q, self._att_ns = v / np.linalg.norm(v), self._now_ns
+        self._count_callback(0)
 
     def _on_rates(self, w: Any, _ud: Any = None) -> None:
         v = np.array([w.roll_rad_s, w.pitch_rad_s, w.yaw_rad_s], dtype=float)
         if np.all(np.isfinite(v)):
             with self._lock:
                 self._omega = v
+        self._count_callback(2)
 
     def _on_position_velocity(self, pv: Any, _ud: Any = None) -> None:
         p = np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m], dtype=float)
@@ -624,6 +650,15 @@ class MavsdkLink:
         if np.all(np.isfinite(p)) and np.all(np.isfinite(v)):
             with self._lock:
                 self._p, self._v, self._pos_ns = p, v, self._now_ns
+        self._count_callback(1)
+
+    def _telemetry_dispatched(self) -> bool:
+        return all(c >= n for c, n in zip(self._tel_cb, self._tel_in, strict=True))
+
+    def _count_callback(self, slot: int) -> None:
+        with self._lock:
+            self._tel_cb[slot] += 1
+            self._lock.notify_all()
 
     def _on_armed(self, armed: Any, _ud: Any = None) -> None:
         with self._lock:
