@@ -7,7 +7,10 @@ companion computers): run ``qmhil router SCENARIO`` on the ground station with
 ``--set network.zenoh_router_endpoint="tcp/0.0.0.0:7447"``, and every other process with the router's
 address, e.g. ``--set network.zenoh_router_endpoint="tcp/192.168.1.10:7447"`` (client mode). TLS,
 user/password and ACLs are Zenoh's own config: pass a JSON5 file with ``ZENOH_CONFIG``; its settings
-are loaded first and ours (mode, endpoints, scouting) are applied on top.
+are loaded first and ours (mode, endpoints, scouting) are applied on top. Peers (``zenoh_mode = "peer"``,
+what ``qmhil sitl`` runs its children as) also listen, on loopback when the router's endpoint is a loopback
+one (else on every interface), on a port of the OS's choosing: they find each other through the router
+(gossip over its links; multicast stays off) and then exchange data on direct links.
 
 QoS (:func:`qos_for`): control topics (object state, setpoints, F/T, arm state and commands) are
 ``express``, :attr:`zenoh.Priority.REAL_TIME`, :attr:`zenoh.CongestionControl.DROP`; status and
@@ -117,6 +120,10 @@ class BusConfig:
         ep = endpoint or net.zenoh_router_endpoint
         if m == "router":
             return cls(sc.team.name, "router", (), (ep,), lease_ms)
+        if m == "peer":  # peers reach each other directly (gossip through the router): listen where it is
+            host = ep.partition("/")[2].rpartition(":")[0].strip("[]")
+            local = host in ("127.0.0.1", "localhost", "::1")
+            return cls(sc.team.name, m, (ep,), (f"tcp/{'127.0.0.1' if local else '0.0.0.0'}:0",), lease_ms)
         return cls(sc.team.name, m, (ep,), (), lease_ms)
 
 

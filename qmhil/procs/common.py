@@ -196,10 +196,14 @@ class ParamReadback:
         self._first_ns: int | None = None
         self._last_req_ns: int | None = None
         self._last_pub_ns: int | None = None
+        self._done = False
 
     def tick(self, link: Any, now_ns: int) -> AutopilotParams | None:
+        if self._done and self._last_pub_ns is not None and now_ns - self._last_pub_ns < self._republish_ns:
+            return None  # the common case, every tick once all have answered
         got = {n: float(link.params[n].value) for n in self.names if n in link.params}
         missing = tuple(n for n in self.names if n not in got)
+        self._done = not missing
         if self._first_ns is None:
             self._first_ns = now_ns
         if missing and (self._last_req_ns is None or now_ns - self._last_req_ns >= self._retry_ns):

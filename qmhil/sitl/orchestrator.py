@@ -10,6 +10,11 @@ agents, plant, autopilots, recorder, router): SIGINT, then SIGTERM, then SIGKILL
 period. Then ``DIR/summary.json`` (the ``qmhil run`` fields computed from the recording, plus a
 ``sitl`` section with every process's exit code and loop statistics) is written and printed.
 
+Zenoh: the children run as *peers* (``network.zenoh_mode = "peer"``, listening on loopback): they find
+each other through the router and then exchange data on direct links, one hop instead of two through the
+router for every message (the lockstep round trips are the run's critical path). ``--set
+network.zenoh_mode=client`` keeps every child a client of the router (the multi-host layout).
+
 Exit code: 0 when the run completed and every child exited 0; 1 when a child died early (its name,
 exit code and last stderr lines are printed) or the team never got going; 130 after Ctrl-C.
 """
@@ -107,6 +112,8 @@ def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_di
                    duration_s: float | None = None, autopilot_backend: str = "pymavlink") -> list[Child]:
     """The processes of a SITL run, in start order."""
     base = [python, "-m", "qmhil.cli"]
+    if not any(s.startswith("network.zenoh_mode=") for s in set_args):
+        set_args = [*set_args, "network.zenoh_mode=peer"]  # one host: direct peer links (module docstring)
     sets = [a for s in set_args for a in ("--set", s)]
     n = len(sc.vehicles)
     kids = [

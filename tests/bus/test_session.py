@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import msgspec
 import zenoh
 from bus_helpers import client
 
+import qmhil
 from qmhil.bus import messages as bm
-from qmhil.bus.session import Bus, qos_for
+from qmhil.bus.session import Bus, BusConfig, qos_for
+from qmhil.config import load_scenario
+
+TRANSPORT = Path(qmhil.__file__).resolve().parent.parent / "configs" / "transport.toml"
 
 
 def wait_for(cond: Callable[[], bool], timeout_s: float = 15.0) -> bool:
@@ -115,3 +120,19 @@ def test_teams_are_isolated(router: tuple[Bus, str]) -> None:
         pub_blue.put(msgspec.structs.replace(_ft(6), vehicle=1))
         assert wait_for(lambda: (m := probe.peek()) is not None and m.t_ns == 6)
         assert mine.received == 0
+
+
+def test_peers_listen_on_loopback_and_link_directly(router: tuple[Bus, str]) -> None:
+    _, endpoint = router
+    sc = load_scenario(TRANSPORT, {"network.zenoh_router_endpoint": endpoint, "network.zenoh_mode": "peer"})
+    cfg = BusConfig.from_scenario(sc)
+    assert cfg.mode == "peer" and cfg.connect == (endpoint,) and cfg.listen == ("tcp/127.0.0.1:0",)
+    remote = BusConfig.from_scenario(sc, endpoint="tcp/192.168.1.10:7447")
+    assert remote.listen == ("tcp/0.0.0.0:0",)
+    cfg = BusConfig("t", "peer", (endpoint,), cfg.listen)
+    with Bus(cfg) as a, Bus(cfg) as b:
+        got = b.latest(b.keys.ft(0), bm.FtSample, ttl_s=1e9)
+        pub = a.publisher(a.keys.ft(0), bm.FtSample)
+        assert wait_for(lambda: bool(pub.put(_ft(1))) and got.peek() is not None)
+        # found through the router, then linked peer to peer (data no longer needs the router's hop)
+        assert wait_for(lambda: str(b.session.zid()) in {str(z) for z in a.session.info.peers_zid()})
