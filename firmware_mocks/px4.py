@@ -59,7 +59,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from firmware_mocks.core import quat
-from firmware_mocks.core.attitude import AttitudeParams
+from firmware_mocks.core.attitude import AttitudeParams, AttitudeState
 from firmware_mocks.core.controller import (
     ControllerOutput,
     ControllerParams,
@@ -415,6 +415,20 @@ class Px4Mock:
 
     def actuator_controls(self) -> ActuatorControls:
         return self._actuators
+
+    def preset_rate_integrator(self, integrator: Any) -> None:
+        """Test-bench initial condition: restart the flight core with its rate integrator at ``integrator``
+        (rad/s², body FRD), as if the vehicle had been flying trimmed; the rest of its memory is cleared.
+
+        PX4 has no such command: the in-process runner uses it (while the plant is held still) so that a
+        run can start from the trimmed hover of the scenario, like the grasp preload. Only while armed.
+        """
+        if not self.armed:
+            raise RuntimeError("preset_rate_integrator: the mock is not armed")
+        integ = np.asarray(integrator, dtype=float).reshape(3)
+        if not np.all(np.isfinite(integ)):
+            raise ValueError("preset_rate_integrator: non-finite integrator")
+        self._ctrl_state = ControllerState(attitude=AttitudeState(integrator=integ.copy()))
 
     def on_vehicle_state(self, state: VehicleStateLike) -> None:
         """Latest estimate from the plant (in-process path; HIL bytes go to ``receive_sim``)."""

@@ -24,13 +24,18 @@ and nothing is sent.
 Telemetry lands in a :class:`Telemetry` snapshot (:meth:`AgentLink.telemetry`): attitude, rates,
 local position/velocity, armed, custom mode / offboard flag, heartbeat age, link health, TIMESYNC
 offset and round trip, codec error counts.
+
+Tap: an optional ``tap(direction, msg, now_ns)`` (:data:`Tap`) sees every message the link puts on the
+wire (``"tx"``, after encoding, so its sequence number and ids are set) and every message it decoded from
+a received datagram (``"rx"``, before handling), as pymavlink message objects — for a recorder, without
+parsing the bytes twice. A tap that raises is the caller's bug and propagates.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -48,6 +53,7 @@ __all__ = [
     "CommandResult",
     "LinkState",
     "ParamValue",
+    "Tap",
     "Telemetry",
 ]
 
@@ -55,6 +61,9 @@ Vec = NDArray[np.float64]
 M = mavlink
 _NS = 1_000_000_000
 _SP_MAX_GAP_NS = 500_000_000
+
+Tap = Callable[[str, Any, int], None]
+"""``tap(direction, msg, now_ns)``: direction ``"tx"`` or ``"rx"``, a decoded pymavlink message, the link's time."""
 
 DEFAULT_TELEMETRY_HZ: Mapping[int, float] = {
     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 100.0,
@@ -175,8 +184,9 @@ class _Command:
 class AgentLink:
     """Companion-computer MAVLink endpoint for one autopilot (see module docstring)."""
 
-    def __init__(self, config: AgentLinkConfig) -> None:
+    def __init__(self, config: AgentLinkConfig, *, tap: Tap | None = None) -> None:
         self.config = config
+        self.tap = tap
         self.codec = MavCodec(config.sysid, config.compid, signing=config.signing)
         self.state = LinkState.WAIT_HEARTBEAT
         self.engaged = config.auto_engage
@@ -387,9 +397,12 @@ class AgentLink:
 
     def receive(self, datagram: bytes, now_ns: int) -> None:
         """Handle one received datagram (never raises on bad bytes)."""
+        tap, now = self.tap, int(now_ns)
         for msg in self.codec.decode_datagram(datagram):
+            if tap is not None:
+                tap("rx", msg, now)
             try:
-                self._handle(msg, int(now_ns))
+                self._handle(msg, now)
             except (ValueError, TypeError, OverflowError, IndexError) as err:
                 self.last_error = f"{msg.get_type()}: {err}"
 
@@ -586,6 +599,8 @@ class AgentLink:
     # ------------------------------------------------------------------ helpers
     def _emit(self, msg: Any, now_ns: int) -> None:
         self._out.append(self.codec.encode(msg, now_ns))
+        if self.tap is not None:
+            self.tap("tx", msg, now_ns)
 
     def _boot_ms(self, now_ns: int) -> int:
         t0 = self._t0_ns if self._t0_ns is not None else now_ns

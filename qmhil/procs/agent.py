@@ -32,12 +32,11 @@ from qmhil.bus import messages as bm
 from qmhil.bus.messages import vec
 from qmhil.bus.session import Bus, Wakeup
 from qmhil.config import ConfigError, Scenario
-from qmhil.control.qm_force import Telemetry
+from qmhil.link.agent_io import AGENT_TELEMETRY_HZ, agent_link, control_telemetry, telemetry_fresh
 from qmhil.link.backend import AutopilotLink, link_stats, open_autopilot_link
-from qmhil.link.codec import mavlink
-from qmhil.link.mavlink_link import AgentLink, AgentLinkConfig
 from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
 from qmhil.procs.common import AgentTimer, LoopMeter, ParamReadback, bus_config, emit_stats, log, stop_on_signals
+from qmhil.recording.mavlink import MavlinkBusTap, zenoh_put
 
 __all__ = ["AgentParams", "main"]
 
@@ -52,16 +51,10 @@ class AgentParams:
     """How long the last safe output is held on stale inputs before a landing is requested."""
     status_every: int = 2
     """Publish ``vehicle/I/status`` every this many ticks."""
-    telemetry_hz: tuple[tuple[int, float], ...] = (
-        (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100.0),
-        (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0),
-        (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
-        (mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, 10.0),
-        (mavlink.MAVLINK_MSG_ID_ATTITUDE, 0.0),
-        (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0),
-        (mavlink.MAVLINK_MSG_ID_ALTITUDE, 0.0),
-    )
+    telemetry_hz: tuple[tuple[int, float], ...] = AGENT_TELEMETRY_HZ
     """SET_MESSAGE_INTERVAL requests (Hz, 0 = off): what the control law uses, nothing it does not."""
+    publish_mavlink: bool = True
+    """Publish every MAVLink message of the link, decoded, on ``vehicle/I/mavlink/<tx|rx>/<NAME>`` (recorder)."""
 
 
 def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, params: AgentParams | None = None,
@@ -73,9 +66,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     net = sc.network
     role = f"agent {vehicle}"
     logic = AgentLogic(sc, vehicle)
-    pymavlink_link = AgentLink(AgentLinkConfig(sysid=vehicle + 1, target_sysid=vehicle + 1,
-                                               telemetry_hz=dict(p.telemetry_hz)))
-    chosen_link = open_autopilot_link(autopilot_backend, pymavlink_link)  # pymavlink or MAVSDK
+    mav_tap = MavlinkBusTap(None, f"qmhil/{sc.team.name}", vehicle) if p.publish_mavlink else None
+    chosen_link = open_autopilot_link(autopilot_backend, agent_link(vehicle, p.telemetry_hz, tap=mav_tap))
     period_ns = round(1e9 / sc.rates.agent_hz)
     meter = LoopMeter(period_ns)
     timer = AgentTimer()  # latencies and compute time, carried in the status
@@ -91,6 +83,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     try:
         with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus, chosen_link as link:
             k = bus.keys
+            if mav_tap is not None:
+                mav_tap.put = zenoh_put(bus.session)  # the link's MAVLink traffic, decoded, for the recorder
             sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=timer.on_setpoint)
             ft_in = bus.latest(k.ft(vehicle), bm.FtSample)
             arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify())
@@ -150,14 +144,12 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                     sup_seen = True
                 elif sup_seen:
                     sp = None  # its liveliness token is gone: do not wait for the setpoint's TTL
-                fresh_tel = _fresh(tel.attitude_ns, now, p.telemetry_ttl_s) and _fresh(tel.position_ns, now,
-                                                                                       p.telemetry_ttl_s)
+                fresh_tel = telemetry_fresh(tel, now, p.telemetry_ttl_s)
                 ok = sp is not None and ft is not None and arm is not None and fresh_tel
                 ok = ok and arm is not None and len(arm.theta_rad) == n_joints
                 if ok:
                     assert sp is not None and ft is not None and arm is not None
-                    tm = Telemetry(now, tel.q_WB, tel.omega_B, tel.p_WB, tel.v_WB, np.asarray(arm.theta_rad),
-                                   np.asarray(arm.theta_dot_rad_s))  # fmt: skip
+                    tm = control_telemetry(tel, now, arm.theta_rad, arm.theta_dot_rad_s)
                     cmd = sp.to_command()
                     try:
                         if state is None:
@@ -210,10 +202,6 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
         **link_stats(link), **counters,
     })  # fmt: skip
     return 0
-
-
-def _fresh(t_ns: int | None, now: int, ttl_s: float) -> bool:
-    return t_ns is not None and abs(now - t_ns) <= ttl_s * 1e9
 
 
 def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float], link: AutopilotLink, tel: Any,

@@ -10,6 +10,10 @@ metadata of :func:`qmhil.recording.recording_metadata`. Messages that fail valid
 ``/qmhil/<team>/_invalid`` (key, error, the first bytes of the payload); liveliness changes on
 ``/qmhil/<team>/_alive``.
 
+MAVLink: each agent publishes every message of its autopilot link, decoded, on
+``vehicle/<i>/mavlink/<tx|rx>/<NAME>``; those are recorded unchanged too, each channel with the message's
+schema ``mavlink.<NAME>`` (:mod:`qmhil.recording.mavlink`; checked for a JSON object with an integer ``t_ns``).
+
 Autopilot parameters: each agent reads its autopilot's parameters back over MAVLink at start and publishes
 them on ``vehicle/<i>/params`` (recorded like any message); when the recording ends, the newest set of each
 vehicle is also written as the MCAP metadata record ``autopilot.readback`` (``<i>.<NAME>`` → value; MCAP
@@ -35,6 +39,7 @@ from qmhil.config import Scenario, scenario_to_dict
 from qmhil.procs.common import bus_config, emit_stats, log, stop_on_signals
 from qmhil.recording import McapRecorder, TopicSpec
 from qmhil.recording import recording_metadata as run_metadata
+from qmhil.recording.mavlink import DIRECTIONS, mavlink_spec, parse_mavlink_topic
 
 __all__ = ["main", "readback_metadata", "recording_metadata"]
 
@@ -127,6 +132,9 @@ def _type_of(keys: TeamKeys, key: str) -> type[BusMessage] | None:
 
 def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
            st: _State) -> None:
+    if "/mavlink/" in key:
+        _write_mavlink(key, data, rx_ns, rec, keys, counts, st)
+        return
     cls = _type_of(keys, key)
     try:
         if cls is None:
@@ -147,3 +155,30 @@ def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
     if isinstance(msg, AutopilotParams):
         st.params[msg.vehicle] = msg
     st.last_t = max(st.last_t, msg.t_ns)
+
+
+def _write_mavlink(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
+                   st: _State) -> None:
+    parsed = parse_mavlink_topic(key) if key.startswith(keys.prefix + "/") else None
+    spec = mavlink_spec(parsed[2], stamp=False) if parsed is not None else None
+    try:
+        if parsed is None or spec is None:
+            raise MessageError(f"no schema for key {key}")
+        t_ns = json.loads(data).get("t_ns")
+        if not isinstance(t_ns, int) or isinstance(t_ns, bool):
+            raise MessageError(f"{key}: t_ns must be an integer")
+    except (ValueError, AttributeError, MessageError) as e:  # not JSON, not an object, no schema or stamp
+        counts["invalid"] += 1
+        rec.write(f"{keys.prefix}/_invalid", st.last_t, {"key": key, "error": str(e)[:500],
+                                                         "payload": data[:500].decode("utf-8", "replace")},
+                  log_time_ns=rx_ns)
+        return
+    assert parsed is not None and spec is not None
+    if key not in st.registered:
+        rec.register(key, TopicSpec(spec.schema_name, spec.schema, stamp=False,
+                                    metadata={"key": key, "vehicle": str(parsed[0]),
+                                              "direction": DIRECTIONS[parsed[1]]}))
+        st.registered.add(key)
+    rec.write_raw(key, data, t_ns, rx_ns)
+    counts["messages"] += 1
+    counts["mavlink"] = counts.get("mavlink", 0) + 1

@@ -16,8 +16,14 @@ topic                             rate            content
 ``plant/truth``                   plant / 10      full ground truth (vehicle configurations, contacts, object)
 ``tf``                            20 Hz           ``foxglove.FrameTransform`` per frame (object, bases, EEs)
 ``scene``                         20 Hz           ``foxglove.SceneUpdate``: object, bases, rotors, links, world
-``run/end``                       once            simulated duration, wall time, plant steps
+``run/end``                       once            simulated duration, wall time, plant steps, pre-roll times
+``vehicle/<i>/mavlink/<d>/<NAME>``  per message     every MAVLink message of agent i's link (see below)
 ================================  ==============  =============================================================
+
+MAVLink (:mod:`qmhil.recording.mavlink`): ``d`` is ``tx`` (agent → autopilot) or ``rx`` (autopilot → agent),
+``NAME`` the message name, the schema ``mavlink.<NAME>``; decoded fields as on the wire, the link's clock in
+``t_link_ns``. Messages of the pre-roll (before the release at t = 0, see :mod:`qmhil.runner.inprocess`) are
+stamped ``t_ns = 0``; ``t_link_ns`` orders them. Recorded only with a sink (they do not feed the metrics).
 
 All vectors are in the world frame (NED), forces in N, quaternions (w, x, y, z) unless the topic is a Foxglove
 one (x, y, z, w).
@@ -32,6 +38,7 @@ from typing import Any
 
 from qmhil.recording.foxglove import FRAME_TRANSFORM_SCHEMA, SCENE_UPDATE_SCHEMA, TeamScene
 from qmhil.recording.jsonschema import BOOL, INT, NUM, arr, obj, vec, vecs
+from qmhil.recording.mavlink import DIRECTIONS, mavlink_fields, mavlink_spec, mavlink_topic, parse_mavlink_topic
 from qmhil.recording.writer import TopicSpec
 
 __all__ = ["SPECS", "RunTopics", "schema_for", "plant_truth"]
@@ -91,7 +98,9 @@ SPECS: dict[str, TopicSpec] = {
         "contacts": arr(_CONTACT), "slip_events": INT, "contact_losses": INT,
     }, "full ground truth, decimated")),
     "run/end": TopicSpec("qmhil.run.End", _stamped("qmhil.run.End", {
-        "duration_s": NUM, "wall_s": NUM, "steps": INT,
+        "duration_s": NUM, "wall_s": NUM | {"description": "wall time after the release, s"}, "steps": INT,
+        "preroll_s": NUM | {"description": "link time before the release (plant held, links engaging), s"},
+        "preroll_wall_s": NUM | {"description": "wall time of the pre-roll, s"},
     })),
     "tf": TopicSpec("foxglove.FrameTransform", FRAME_TRANSFORM_SCHEMA, stamp=False),
     "scene": TopicSpec("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA, stamp=False),
@@ -102,6 +111,12 @@ def schema_for(topic: str) -> TopicSpec | None:
     """The spec of a runner topic (``vehicle/3/status`` → the ``vehicle/status`` spec), or ``None``."""
     topic = topic.strip("/")
     parts = topic.split("/")
+    if len(parts) == 5 and parts[2] == "mavlink":
+        parsed = parse_mavlink_topic(topic)
+        spec = mavlink_spec(parsed[2]) if parsed is not None else None
+        if parsed is None or spec is None:
+            return None
+        return dataclasses.replace(spec, metadata={"vehicle": str(parsed[0]), "direction": DIRECTIONS[parsed[1]]})
     if len(parts) == 3 and parts[0] == "vehicle" and parts[1].isdigit():
         spec = SPECS.get(f"vehicle/{parts[2]}")
         if spec is not None:
@@ -139,6 +154,10 @@ class RunTopics:
         self._scene_period_ns = round(1e9 / scene_hz)
         self._next_scene_ns = 0
         self._truth_decimation = truth_decimation
+        self.link_offset_ns: int | None = None
+        """Link clock minus scenario time (the pre-roll), once the team is released; before: pre-roll."""
+        self._mav_topics: dict[tuple[int, str, int], str] = {}
+        self.mavlink_messages = 0
 
     def emit(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
         """The one path out of the runner: the metrics and the recording see the same dict."""
@@ -194,5 +213,26 @@ class RunTopics:
                 self.emit("tf", ps.t_ns, tf)
             self.emit("scene", ps.t_ns, self._scene.update(ps))
 
-    def end(self, t_ns: int, duration_s: float, wall_s: float, steps: int) -> None:
-        self.emit("run/end", t_ns, {"duration_s": duration_s, "wall_s": wall_s, "steps": steps})
+    def mavlink(self, vehicle: int, direction: str, msg: Any, t_link_ns: int) -> None:
+        """One MAVLink message of vehicle ``vehicle``'s link (an :class:`~qmhil.link.AgentLink` tap)."""
+        if self.sink is None:
+            return
+        key = (vehicle, direction, msg.get_msgId())
+        topic = self._mav_topics.get(key)
+        if topic is None:
+            topic = self._mav_topics[key] = mavlink_topic(vehicle, direction, msg.get_type())
+        off = self.link_offset_ns
+        t_ns = 0 if off is None else max(0, int(t_link_ns) - off)
+        self.sink(topic, t_ns, mavlink_fields(msg, t_link_ns))
+        self.mavlink_messages += 1
+
+    def mavlink_tap(self, vehicle: int) -> Callable[[str, Any, int], None] | None:
+        """The tap for vehicle ``vehicle``'s link, or ``None`` without a sink (nothing to record)."""
+        if self.sink is None:
+            return None
+        return lambda direction, msg, t_link_ns: self.mavlink(vehicle, direction, msg, t_link_ns)
+
+    def end(self, t_ns: int, duration_s: float, wall_s: float, steps: int, preroll_s: float = 0.0,
+            preroll_wall_s: float = 0.0) -> None:
+        self.emit("run/end", t_ns, {"duration_s": duration_s, "wall_s": wall_s, "steps": steps,
+                                    "preroll_s": preroll_s, "preroll_wall_s": preroll_wall_s})

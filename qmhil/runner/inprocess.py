@@ -1,44 +1,142 @@
-"""``qmhil run``: supervisor, agents, autopilot cores and plant stepped in one process on a simulated clock.
+"""``qmhil run``: supervisor, agents, PX4 mock autopilots and plant stepped in one process on a simulated clock.
 
-Each node runs at its own rate (defaults 100/200/250/1000 Hz) on integer-nanosecond time; nothing reads
-the wall clock except the real-time-factor measurement. The result is deterministic for a given scenario
-and seed.
+The nodes are the SITL team's, on the same wires, in memory instead of sockets:
+
+* agent i ↔ autopilot i: MAVLink 2 bytes through a :class:`~qmhil.link.pipe.LoopbackLink` between the agent's
+  :class:`~qmhil.link.AgentLink` (built by :func:`qmhil.link.agent_io.agent_link`, as the SITL agent process
+  builds it: heartbeat, SET_MESSAGE_INTERVAL, setpoint pre-stream, DO_SET_MODE OFFBOARD and arming with checked
+  COMMAND_ACKs, SET_ATTITUDE_TARGET at the agent rate) and a PX4-personality
+  :class:`~firmware_mocks.px4.Px4Mock` (the SITL mock's configuration, :func:`qmhil.sitl.px4_sitl.mock_config`,
+  API link only). The agent's base attitude, rates, position and velocity are the link's decoded telemetry
+  (ATTITUDE_QUATERNION, LOCAL_POSITION_NED, with the same freshness rule as the SITL agent); its F/T sensor and
+  arm encoders are companion-computer devices read from the plant's sensors (SITL serves the same on Zenoh);
+* plant ↔ autopilot i: PX4's simulator protocol as bytes — HIL_STATE_QUATERNION + HIL_SENSOR of the plant's
+  vehicle sensors (:func:`qmhil.sitl.hil.hil_messages`, the SITL plant's encoder, with the wire's quantisation)
+  in, one HIL_ACTUATOR_CONTROLS of the same ``time_usec`` out, lockstep at ``rates.autopilot_hz``; its motor
+  commands drive the plant's rotors;
+* supervisor → agents: the :class:`~qmhil.nodes.supervisor.VehicleCommand` objects directly (no bus).
+
+Order within an instant (as the SITL plant's node lockstep orders it): sense, supervisor, agents (each sends its
+setpoint, delivered to its autopilot at once), autopilots (HIL; their telemetry is delivered to the agents at
+once, to be used at the next agent tick), physics.
+
+Start. The run begins, as before the wires existed, from a trimmed hover: the grasps preloaded with the t = 0
+allocation and each autopilot's rate integrator holding its arm's moment (:func:`hover_trim_torque_B`). Real
+autopilots boot disarmed, so first comes a *pre-roll*, as ``qmhil sitl`` does it: the plant is held still at
+its initial state (its t = 0 sensor sample repeated to the autopilots, no physics, no noise drawn), the links
+run their whole sequence against the mocks — the agent streams the setpoint of its t = 0 inputs (computed from
+a fresh initial state that it then discards) — and once every link reports OFFBOARD_ACTIVE (armed, in OFFBOARD,
+both confirmed by heartbeats) the team is released at the next instant where every node's schedule lines up.
+At the release each mock's flight core is restarted with the trimmed-hover integrator
+(:meth:`~firmware_mocks.px4.Px4Mock.preset_rate_integrator`, a test-bench initial condition, like the preload)
+and each agent starts from its initial state on its link's telemetry. A link that does not engage within
+:data:`MAX_PREROLL_S` of link time fails the run (``RuntimeError`` naming the vehicle, link state and error).
+
+Clocks (integer ns, nothing reads the wall clock except the real-time-factor measurement): scenario time ``t``
+counts from the release and stamps every recorded topic; the MAVLink and HIL wires run on the link clock,
+``t + preroll_ns`` (ns since the links started). ``realtime_factor`` is scenario time over the wall time after
+the release; the pre-roll's link and wall time are in ``run/end``. Deterministic for a given scenario and seed.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from firmware_mocks.core.attitude import AttitudeState
-from firmware_mocks.core.controller import ControllerState as ApState
-from firmware_mocks.core.controller import controller_step
+from firmware_mocks.px4 import Px4Mock
 from qmhil.config import Scenario
-from qmhil.control.qm_force import Telemetry
-from qmhil.nodes.agent import AgentLogic, AgentState
-from qmhil.nodes.autopilot import autopilot_params, hover_trim_torque_B
+from qmhil.link.agent_io import AGENT_TELEMETRY_HZ, agent_link, control_telemetry, telemetry_fresh
+from qmhil.link.codec import MavCodec, mavlink
+from qmhil.link.mavlink_link import AgentLink, LinkState
+from qmhil.link.pipe import LoopbackLink
+from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
+from qmhil.nodes.autopilot import hover_trim_torque_B
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic, VehicleCommand
 from qmhil.plant import Plant, PlantState, VehicleSensors
 from qmhil.recording.topics import RunTopics
 from qmhil.runner.metrics import MetricsAccumulator
+from qmhil.sitl.hil import StreamFramer, hil_messages, motor_commands
+from qmhil.sitl.px4_sitl import mock_config
 
-__all__ = ["RunResult", "run_scenario"]
+__all__ = ["MAX_PREROLL_S", "TELEMETRY_TTL_S", "RunResult", "VehicleWires", "run_scenario"]
 
 Sink = Callable[[str, int, dict[str, Any]], None]
+
+MAX_PREROLL_S = 10.0
+"""Link time allowed for every link to reach OFFBOARD_ACTIVE before the run fails."""
+TELEMETRY_TTL_S = 0.1
+"""Autopilot telemetry older than this is stale (the SITL agent's default ``telemetry_ttl_s``)."""
+_SIM_COMPID = 51  # the simulator's MAVLink component id on the HIL link (as the SITL plant)
+_M = mavlink
 
 
 @dataclass
 class RunResult:
     summary: dict[str, Any]
     final_state: PlantState
+    links: list[dict[str, Any]] = field(default_factory=list)
+    """Per vehicle: link state and counters, the mock's mode and counters (not part of ``summary.json``)."""
 
 
-def _telemetry(s: VehicleSensors) -> Telemetry:
-    return Telemetry(s.t_ns, s.q_WB, s.omega_B, s.p_WB, s.v_WB, s.theta, s.theta_dot)
+@dataclass
+class VehicleWires:
+    """One vehicle's wires: the agent's link, its mock autopilot, the MAVLink pipe and the HIL byte link."""
+
+    index: int
+    link: AgentLink
+    mock: Px4Mock
+    pipe: LoopbackLink
+    hil_codec: MavCodec
+    """The plant's side of the HIL link (encodes HIL_STATE_QUATERNION / HIL_SENSOR)."""
+    hil_framer: StreamFramer
+    """Decodes the mock's HIL_ACTUATOR_CONTROLS stream."""
+    stale_ticks: int = 0
+    """Agent ticks whose autopilot telemetry was stale (the last output was held)."""
+
+    def hil_step(self, t_link_ns: int, s: VehicleSensors) -> np.ndarray:
+        """Send the HIL pair for ``s`` at ``t_link_ns``; the motor commands of the mock's lockstep answer."""
+        codec = self.hil_codec
+        self.mock.receive_sim(b"".join(codec.encode(m, t_link_ns) for m in hil_messages(codec.mav, t_link_ns, s)))
+        self.pipe.pump(t_link_ns)  # telemetry to the agent; the simulator's bytes land in pipe.other
+        time_usec = t_link_ns // 1000
+        motor: np.ndarray | None = None
+        for ep, data in self.pipe.other:
+            if ep != self.mock.config.sim_endpoint:
+                continue
+            for msg in self.hil_framer.feed(data):
+                if msg.get_msgId() == _M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS and int(msg.time_usec) == time_usec:
+                    motor = motor_commands(msg)
+        self.pipe.other.clear()
+        self.mock.drain_events()
+        if motor is None:
+            raise RuntimeError(f"vehicle {self.index}: no HIL_ACTUATOR_CONTROLS for time_usec {time_usec} "
+                               "(lockstep broken)")
+        return motor
+
+    def stats(self) -> dict[str, Any]:
+        c = self.mock.counters
+        return {
+            "link_state": self.link.state.value, "link_error": self.link.last_error,
+            "setpoints_sent": self.link.setpoints_sent, "setpoints_refused": self.link.setpoints_refused,
+            "link_bad_packets": self.link.codec_stats.bad_total, "stale_telemetry_ticks": self.stale_ticks,
+            "mock_nav_state": self.mock.nav_state.value, "mock_armed": self.mock.armed,
+            "mock_failsafes": c.failsafes, "mock_setpoints_used": c.setpoints_used,
+            "mock_setpoints_rejected": c.setpoints_rejected,
+        }  # fmt: skip
+
+
+def vehicle_wires(sc: Scenario, i: int) -> VehicleWires:
+    """Agent link, mock autopilot (the SITL mock's configuration, no GCS link) and pipes of vehicle ``i``."""
+    mock = Px4Mock(dataclasses.replace(mock_config(sc, i), endpoints=("api",)))
+    link = agent_link(i, AGENT_TELEMETRY_HZ)
+    return VehicleWires(i, link, mock, LoopbackLink(link, mock, endpoint="api"), MavCodec(i + 1, _SIM_COMPID),
+                        StreamFramer(MavCodec(i + 1, _SIM_COMPID)))
 
 
 def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Callable[[float], None] | None = None,
@@ -52,9 +150,8 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     duration = sc.duration_s if duration_s is None else duration_s
     plant = Plant(sc)
     sup = SupervisorLogic(sc)
-    agents = [AgentLogic(sc, i) for i in range(len(sc.vehicles))]
-    ap_params = [autopilot_params(sc, i) for i in range(len(sc.vehicles))]
     n = len(sc.vehicles)
+    agents = [AgentLogic(sc, i) for i in range(n)]
     m_arm = [len(v.links) for v in sc.vehicles]
 
     # t = 0: the allocation for holding the object at rest sets the grasp preload
@@ -65,15 +162,6 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     preload = np.array([-c.f_e_d_W for c in cmds])
     ps = plant.initial_state(preload)
     sensors, mocap = plant.sense(ps, rng)
-    ag_states: list[AgentState] = [agents[i].init_state(_telemetry(sensors[i]), cmds[i]) for i in range(n)]
-    ap_states = []
-    for i in range(n):  # the run starts from a trimmed hover: each rate integrator holds its arm's moment
-        tau_trim = hover_trim_torque_B(plant.vehicles[i].qm, ps.vehicles[i].q, ps.contacts[i].f_e_W)
-        integ = np.linalg.solve(ap_params[i].attitude.inertia, tau_trim)
-        ap_states.append(ApState(attitude=AttitudeState(integrator=integ)))
-    motor = np.array([[0.0] * 4 for _ in range(n)])
-    torque = np.zeros((n, max(m_arm)))
-    setpoints = [(np.array([1.0, 0, 0, 0]), 0.0) for _ in range(n)]
 
     dt_ns = plant.dt_ns
     periods = {
@@ -83,12 +171,28 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     }
     metrics = MetricsAccumulator(n)
     topics = RunTopics(plant, sink, metrics)
+    wires = [vehicle_wires(sc, i) for i in range(n)]
+    for i, w in enumerate(wires):
+        w.link.tap = topics.mavlink_tap(i)  # every MAVLink message both ways, recorded (with a sink)
+    wall_pre0 = time.perf_counter()
+    preroll_ns = _preroll(wires, agents, sensors, cmds, dt_ns, periods)
+    preroll_wall = time.perf_counter() - wall_pre0
+    topics.link_offset_ns = preroll_ns
+    for i, w in enumerate(wires):  # the run starts from a trimmed hover: each rate integrator holds its arm's moment
+        tau_trim = hover_trim_torque_B(plant.vehicles[i].qm, ps.vehicles[i].q, ps.contacts[i].f_e_W)
+        w.mock.preset_rate_integrator(np.linalg.solve(w.mock.config.controller.attitude.inertia, tau_trim))
+
+    ag_states: list[AgentState | None] = [None] * n
+    outs: list[AgentOutput | None] = [None] * n
+    motor = np.zeros((n, 4))
+    torque = np.zeros((n, max(m_arm)))
     steps = int(round(duration * 1e9 / dt_ns))
     wall0 = time.perf_counter()
     last_progress = 0
     commands: list[VehicleCommand] = cmds
     for k in range(steps):
         t_ns = k * dt_ns
+        t_link = t_ns + preroll_ns
         due_sup = t_ns % periods["supervisor"] == 0
         due_ag = t_ns % periods["agent"] == 0
         due_ap = t_ns % periods["autopilot"] == 0
@@ -102,23 +206,74 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
             topics.supervisor(t_ns, ps, ref, alloc, wrench, solve_us, sup_state.behavior.m_hat)
         if due_ag:
             topics.contacts(t_ns, ps)
-            for i in range(n):
-                ag_states[i], out = agents[i].step(ag_states[i], _telemetry(sensors[i]), sensors[i].ft_S, commands[i])
-                setpoints[i] = (out.q_d_WB, out.thrust_norm)
+            for i, w in enumerate(wires):
+                s = sensors[i]
+                w.link.tick(t_link)
+                tel = w.link.telemetry(t_link)
+                out = outs[i]
+                if telemetry_fresh(tel, t_link, TELEMETRY_TTL_S):
+                    tm = control_telemetry(tel, t_link, s.theta, s.theta_dot)
+                    st = ag_states[i]
+                    if st is None:
+                        st = agents[i].init_state(tm, cmds[i])
+                    ag_states[i], out = agents[i].step(st, tm, s.ft_S, commands[i])
+                    outs[i] = out
+                    topics.agent(t_ns, i, commands[i], out)
+                else:
+                    w.stale_ticks += 1  # hold the last output, as the SITL agent does
+                if out is None:
+                    raise RuntimeError(f"vehicle {i}: no fresh autopilot telemetry at the release "
+                                       f"(link {w.link.state.value}: {w.link.last_error})")
+                w.link.send_attitude_target(t_link, out.q_d_WB, float(out.thrust_norm))
+                w.pipe.pump(t_link)
                 torque[i, : m_arm[i]] = out.joint_torque_Nm
-                topics.agent(t_ns, i, commands[i], out)
         if due_ap:
-            for i in range(n):
-                q_sp, thr = setpoints[i]
-                ap_states[i], ao = controller_step(ap_states[i], sensors[i].q_WB, sensors[i].omega_B, thr, ap_params[i],
-                                                   periods["autopilot"] * 1e-9, q_sp=q_sp)
-                motor[i] = ao.motor_commands_u
+            for i, w in enumerate(wires):
+                motor[i] = w.hil_step(t_link, sensors[i])
         ps = plant.step(ps, motor, torque)
         topics.plant(k, ps)
         if progress is not None and k - last_progress >= 500:
             last_progress = k
             progress(ps.t_ns * 1e-9)
     wall = time.perf_counter() - wall0
-    topics.end(ps.t_ns, duration_s=steps * dt_ns * 1e-9, wall_s=wall, steps=steps)
+    topics.end(ps.t_ns, duration_s=steps * dt_ns * 1e-9, wall_s=wall, steps=steps, preroll_s=preroll_ns * 1e-9,
+               preroll_wall_s=preroll_wall)
     summary = metrics.summary()
-    return RunResult(summary, ps)
+    return RunResult(summary, ps, [w.stats() for w in wires])
+
+
+def _preroll(wires: list[VehicleWires], agents: list[AgentLogic], sensors0: list[VehicleSensors],
+             cmds: list[VehicleCommand], dt_ns: int, periods: dict[str, int]) -> int:
+    """Engage every link with the plant held still; the link time (ns) at which the team is released."""
+    align = math.lcm(dt_ns, *periods.values())
+    if align > 1_000_000_000:
+        align = math.lcm(dt_ns, periods["autopilot"])
+    setpoints: list[tuple[np.ndarray, float] | None] = [None] * len(wires)
+    max_ns = int(MAX_PREROLL_S * 1e9)
+    engaged = False
+    t = 0
+    while not (engaged and t % align == 0):
+        if t > max_ns:
+            bad = [f"vehicle {w.index}: link {w.link.state.value} ({w.link.last_error}), mock "
+                   f"{w.mock.nav_state.value}{' armed' if w.mock.armed else ''}"
+                   for w in wires if w.link.state != LinkState.OFFBOARD_ACTIVE]
+            raise RuntimeError(f"autopilots not in OFFBOARD after {MAX_PREROLL_S:g} s of pre-roll: {'; '.join(bad)}")
+        if t % periods["agent"] == 0:
+            for i, w in enumerate(wires):
+                w.link.tick(t)
+                tel = w.link.telemetry(t)
+                if setpoints[i] is None and telemetry_fresh(tel, t, TELEMETRY_TTL_S):
+                    s = sensors0[i]
+                    tm = control_telemetry(tel, t, s.theta, s.theta_dot)
+                    _, out = agents[i].step(agents[i].init_state(tm, cmds[i]), tm, s.ft_S, cmds[i])
+                    setpoints[i] = (out.q_d_WB, float(out.thrust_norm))
+                sp = setpoints[i]
+                if sp is not None:
+                    w.link.send_attitude_target(t, sp[0], sp[1])
+                w.pipe.pump(t)
+        if t % periods["autopilot"] == 0:
+            for i, w in enumerate(wires):
+                w.hil_step(t, sensors0[i])  # held still: the motor commands move nothing
+        t += dt_ns
+        engaged = engaged or all(w.link.state == LinkState.OFFBOARD_ACTIVE for w in wires)
+    return t

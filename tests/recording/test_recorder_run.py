@@ -12,6 +12,10 @@ from qmhil.recording.jsonschema import validate
 RUN_TOPICS = {"/truth/tick", "/truth/object", "/truth/contacts", "/object/reference", "/supervisor/allocation",
               "/vehicle/0/status", "/vehicle/1/status", "/vehicle/2/status", "/plant/truth", "/tf", "/scene",
               "/run/end"}
+MAVLINK = {("tx", "HEARTBEAT"), ("tx", "COMMAND_LONG"), ("tx", "SET_ATTITUDE_TARGET"), ("tx", "TIMESYNC"),
+           ("rx", "HEARTBEAT"), ("rx", "COMMAND_ACK"), ("rx", "ATTITUDE_QUATERNION"), ("rx", "LOCAL_POSITION_NED"),
+           ("rx", "EXTENDED_SYS_STATE"), ("rx", "ATTITUDE_TARGET"), ("rx", "SYS_STATUS"), ("rx", "TIMESYNC")}
+"""What agent and autopilot say to each other in a run: the engagement, setpoints and the telemetry asked for."""
 
 
 def test_every_channel_has_a_schema_and_every_message_validates(fig5_run):
@@ -19,7 +23,9 @@ def test_every_channel_has_a_schema_and_every_message_validates(fig5_run):
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        assert {c.topic for c in summary.channels.values()} == RUN_TOPICS
+        topics = {c.topic for c in summary.channels.values()}
+        assert {t for t in topics if "/mavlink/" not in t} == RUN_TOPICS
+        assert {f"/vehicle/{i}/mavlink/{d}/{name}" for i in range(3) for d, name in MAVLINK} <= topics
         schemas = {}
         for c in summary.channels.values():
             assert c.schema_id != 0 and c.message_encoding == MessageEncoding.JSON
@@ -27,6 +33,9 @@ def test_every_channel_has_a_schema_and_every_message_validates(fig5_run):
             assert s.encoding == SchemaEncoding.JSONSchema
             schemas[c.id] = json.loads(s.data)
             assert schemas[c.id]["type"] == "object"
+            if "/mavlink/" in c.topic:
+                assert s.name == "mavlink." + c.topic.rsplit("/", 1)[1]
+                assert c.metadata["direction"] in ("agent → autopilot", "autopilot → agent")
         n = 0
         for _schema, channel, msg in reader.iter_messages(log_time_order=False):
             errors = validate(json.loads(msg.data), schemas[channel.id])
@@ -43,6 +52,38 @@ def test_topics_are_sampled_where_the_metrics_use_them(fig5_run):
     assert counts["/plant/truth"] == 100
     assert counts["/scene"] == 21 and counts["/tf"] == 7 * 21  # 20 Hz: object + 3 bases + 3 end-effectors
     assert counts["/run/end"] == 1
+
+
+def test_the_mavlink_traffic_both_ways(fig5_run):
+    """Every message of each agent's link is recorded, decoded as it was on the wire: the offboard entry with
+    its ACKs during the pre-roll, then setpoints at the agent rate and telemetry at the requested rates."""
+    rec = Recording(fig5_run / "run.mcap")
+    end = next(iter(rec.messages(["/run/end"]))).decoded()
+    preroll_ns = round(end["preroll_s"] * 1e9)
+    assert 1.2e9 <= preroll_ns <= 5e9  # at least the PX4 pre-stream, then mode and arming confirmed by heartbeats
+    v0 = "/vehicle/0/mavlink"
+    run = Counter()
+    acks, commands = [], []
+    for m in rec.messages([f"{v0}/tx/SET_ATTITUDE_TARGET", f"{v0}/rx/ATTITUDE_QUATERNION",
+                           f"{v0}/rx/LOCAL_POSITION_NED", f"{v0}/rx/COMMAND_ACK", f"{v0}/tx/COMMAND_LONG"]):
+        p = m.decoded()
+        assert p["mav_sysid"] == 1 and p["mav_compid"] == (191 if "/tx/" in m.topic else 1)
+        if p["t_link_ns"] >= preroll_ns:
+            assert p["t_ns"] == p["t_link_ns"] - preroll_ns  # scenario time after the release
+            run[m.topic.rsplit("/", 1)[1]] += 1
+        else:
+            assert p["t_ns"] == 0
+        if m.topic.endswith("COMMAND_ACK"):
+            acks.append((p["command"], p["result"]))
+        elif m.topic.endswith("COMMAND_LONG"):
+            commands.append(p["command"])
+        elif m.topic.endswith("SET_ATTITUDE_TARGET"):
+            assert p["type_mask"] & 64 == 0 and 0.0 < p["thrust"] < 1.0  # never THROTTLE_IGNORE
+            assert abs(sum(x * x for x in p["q"]) - 1.0) < 1e-6
+    assert run["SET_ATTITUDE_TARGET"] == 200  # one per agent tick, 1 s at 200 Hz
+    assert 95 <= run["ATTITUDE_QUATERNION"] <= 101 and 48 <= run["LOCAL_POSITION_NED"] <= 51  # as requested
+    assert (176, 0) in acks and (400, 0) in acks  # DO_SET_MODE and ARM_DISARM accepted
+    assert commands.count(511) == 7 and all(c == 511 for c in commands[:7])  # SET_MESSAGE_INTERVAL first
 
 
 def test_foxglove_messages(fig5_run):

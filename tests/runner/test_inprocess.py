@@ -3,9 +3,13 @@
 import json
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from qmhil.cli import run_main
+from qmhil.config import load_scenario
+from qmhil.runner import inprocess
+from qmhil.runner.inprocess import run_scenario
 
 FIG5 = Path(__file__).resolve().parents[2] / "configs" / "paper_fig5.toml"
 TIMING = {"realtime_factor", "allocation_solve_us_p50", "allocation_solve_us_p99"}
@@ -35,3 +39,22 @@ def test_same_seed_same_summary(tmp_path):
         assert all(c.schema_id != 0 for c in summary.channels.values())
         n = sum(1 for _ in reader.iter_messages())
         assert n > 0
+
+
+def test_agents_engage_their_autopilots_over_mavlink():
+    """Each agent's link runs the whole sequence against its mock (pre-stream, OFFBOARD, arming, ACK-checked)
+    during the pre-roll, then flies on it: nothing refused, rejected or stale, no failsafe."""
+    r = run_scenario(load_scenario(FIG5), duration_s=0.2)
+    assert len(r.links) == 3
+    for s in r.links:
+        assert s["link_state"] == "offboard_active" and s["link_error"] is None
+        assert s["mock_nav_state"] == "OFFBOARD" and s["mock_armed"] and s["mock_failsafes"] == 0
+        assert s["setpoints_refused"] == 0 and s["mock_setpoints_rejected"] == 0 and s["link_bad_packets"] == 0
+        assert s["stale_telemetry_ticks"] == 0
+        assert s["mock_setpoints_used"] >= 40  # every agent tick of the run (0.2 s at 200 Hz) and the pre-roll's
+
+
+def test_a_team_that_cannot_engage_fails_with_the_link_states(monkeypatch):
+    monkeypatch.setattr(inprocess, "MAX_PREROLL_S", 0.5)  # shorter than PX4's > 1 s setpoint pre-stream
+    with pytest.raises(RuntimeError, match=r"not in OFFBOARD after 0.5 s of pre-roll: vehicle 0: link prestream"):
+        run_scenario(load_scenario(FIG5), duration_s=0.1)
