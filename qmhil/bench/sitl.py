@@ -4,8 +4,9 @@ Runs ``qmhil sitl`` (default ``configs/transport.toml``, 3 s of scenario time) o
 reports, from its ``summary.json`` (itself computed from the recording):
 
 * supervisor → agent setpoint latency over Zenoh (publish → the agent's callback, every setpoint), beside
-  a bare Zenoh put → callback between two client sessions of the same bus config and QoS (express,
-  REAL_TIME, DROP) through the same router, measured by this process while the team runs;
+  a bare Zenoh put → callback between two sessions of the same bus config as the team's (peers that found
+  each other through the run's router, as ``qmhil sitl`` runs its children) and QoS (express, REAL_TIME,
+  DROP), measured by this process while the team runs;
 * telemetry → setpoint latency in the agents (ATTITUDE_QUATERNION datagram received → the
   SET_ATTITUDE_TARGET sent after it; it includes waiting for the plant's next tick cue), beside the
   agents' compute time per tick;
@@ -83,11 +84,12 @@ def run(config: Path, duration_s: float = 3.0, speed: float = 1.0, out: Path | N
 
 
 def zenoh_put_get_us(sc: Any, endpoint: str, pings: int, period_s: float = 0.005) -> dict[str, Any]:
-    """One-way latency of a bare Zenoh put → subscriber callback between two client sessions of ``sc``'s bus
-    config (through its router), with the control topics' QoS; p50/p99 µs over ``pings`` puts."""
+    """One-way latency of a bare Zenoh put → subscriber callback between two peer sessions of ``sc``'s bus
+    config (found through the router at ``endpoint``), with the control topics' QoS; p50/p99 µs over
+    ``pings`` puts."""
     from qmhil.bus.session import Bus, BusConfig, qos_for
 
-    cfg = BusConfig.from_scenario(sc, mode="client", endpoint=endpoint)
+    cfg = BusConfig.from_scenario(sc, mode="peer", endpoint=endpoint)
     q = qos_for("vehicle/setpoint")
     got: list[float] = []
     arrived = threading.Event()
@@ -101,7 +103,7 @@ def zenoh_put_get_us(sc: Any, endpoint: str, pings: int, period_s: float = 0.005
         sub = b.session.declare_subscriber(key, on_sample)
         pub = a.session.declare_publisher(key, congestion_control=q.congestion_control, priority=q.priority,
                                           express=q.express)  # fmt: skip
-        time.sleep(0.5)  # let the subscription reach the publisher's side through the router
+        time.sleep(1.0)  # let the peers link and the subscription reach the publisher
         lost = 0
         for _ in range(pings):
             arrived.clear()
