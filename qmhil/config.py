@@ -230,6 +230,9 @@ class AgentGains:
     fdot_filter_hz: float = _chk(5.0, _positive, "a positive number")
     tangent_anchor_max_m: float = _chk(0.25, _positive, "a positive number")  # ours, see nodes/supervisor
     tangent_hold_per_s: float = _chk(0.5, _nonneg, "a non-negative number")  # ours; 0 = pure admittance (12)
+    # ours: in directions the arm's joints cannot move the end-effector, feed back p_L + nominal offset
+    # instead of the measured end-effector (see control/qm_force.py); false = the paper's e_p everywhere
+    centroid_feedback_unactuated: bool = True
 
 
 @dataclass(frozen=True)

@@ -190,16 +190,27 @@ class QMForceController:
         p_e_d = st.p_e_d_W + v_e_d * dt
         e_p = d.p_e_W - p_e_d
         e_p_dot = d.v_e_W - v_e_d
+        B = d.B
+        B_th = B[:, 3:]
+        d_int = d.p_e_W - d.p_L_W
+        if g.centroid_feedback_unactuated:
+            # Directions the arm cannot actuate (for a 2-DOF planar arm: normal to its plane) — ours.
+            # There the end-effector moves relative to the centroid only through the base attitude, and
+            # the attitude is the very actuator of the centroid's lateral force: tilting to push one way
+            # first swings an end-effector hanging below the base the other way. Feeding that swing back
+            # through τ_L^d is non-minimum phase; it drove a ~1.3 Hz roll/yaw mode of team and object
+            # that caused every slip we saw. There the feedback sees p_L + d_nom, the end-effector
+            # where the posture sub-task ζ(r) holds it; the admittance and the force loop are unchanged.
+            P_u = self._unactuated_projector(B_th)
+            e_p = e_p - P_u @ (d_int - st.d_nom_W)
+            e_p_dot = e_p_dot - P_u @ (B @ d.rdot)
         # manipulability-adaptive split (20)
         sigma = min(max(d.sigma, 0.0), self.sigma_max)
         omega_c = g.omega_c_min_rad_s + (g.omega_c_max_rad_s - g.omega_c_min_rad_s) * (1.0 - sigma / self.sigma_max)
         lpf = st.lpf_acc + (1.0 - math.exp(-omega_c * dt)) * (acc_hat - st.lpf_acc)
-        B = d.B
-        B_th = B[:, 3:]
         # ζ(r) (ours): hold the internal displacement p_e − p_L (a function of r only) at its nominal
         # value in the world: keeps the arm's posture, away from singularity, and the base at its
         # standoff from the object, whichever way the attitude loop has tilted the base.
-        d_int = d.p_e_W - d.p_L_W
         zeta = g.posture_stiffness * (st.d_nom_W - d_int) - g.posture_damping * (B @ d.rdot)
         fb = -g.beta_per_s * e_p_dot - g.position_gain_per_s2 * e_p
         tau_L_d = d.g_L + m_L * (lpf + fb - zeta) - f_hat_W
@@ -231,6 +242,22 @@ class QMForceController:
         return new, out
 
     # --------------------------------------------------------------------------------------------
+    @staticmethod
+    def _unactuated_projector(B_th: Arr) -> Arr:
+        """Projector onto the world directions the arm's joint columns of B(r) do not span."""
+        m = B_th.shape[1]
+        if m == 0:
+            return np.eye(3)
+        if m == 2:
+            u = cross3(B_th[:, 0], B_th[:, 1])
+            nu = float(np.linalg.norm(u))
+            if nu > 1e-9:
+                u = u / nu
+                return np.outer(u, u)
+        q, rr = np.linalg.qr(B_th)
+        qk = q[:, np.abs(np.diag(rr)) > 1e-9]
+        return np.eye(3) - qk @ qk.T
+
     def _attitude_from_thrust(self, tau_L_d: Arr, yaw_d: float) -> Arr:
         n = float(np.linalg.norm(tau_L_d))
         b3 = -tau_L_d / n if n > 1e-6 else _E3.copy()

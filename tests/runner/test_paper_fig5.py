@@ -1,8 +1,5 @@
-"""Paper Fig. 5 reproduction (closed loop, in process): mass adaptation drives the position error to zero.
-
-What is asserted is what holds today; slip events are not yet zero (see the issue note) and are
-reported, not asserted.
-"""
+"""Paper Fig. 5 reproduction (closed loop, in process): mass adaptation drives the position error to zero
+while the grasps neither slip nor open."""
 
 from pathlib import Path
 
@@ -26,6 +23,7 @@ def test_adaptation_converges_and_grasp_holds(runs):
     s, _ = runs
     assert s["object_pos_err_rms_last5s_m"] <= 0.01
     assert s["contact_losses"] == 0
+    assert s["slip_events"] == 0
     assert max(s["force_err_rms_settled_n"]) < 0.5
 
 
