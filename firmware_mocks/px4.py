@@ -300,6 +300,11 @@ class Px4MockConfig:
     """PX4 v1.15.0 release, encoded as PX4 does (major, minor, patch, type)."""
     uid: int = 0x514D_4849_4C00_0000
     hold: HoldParams = field(default_factory=HoldParams)
+    nav_filter_tau_s: float = 0.1
+    """Position/velocity estimator (PX4's EKF2 stand-in) on the simulator's HIL_STATE_QUATERNION: its
+    position (1e-7 deg lat/lon ≈ 1.1 cm) and velocity (1 cm/s) are quantised, so the mock propagates its
+    estimate with the specific force of HIL_SENSOR and the attitude, and pulls it toward the quantised
+    fixes with this time constant (complementary filter). 0 = use the fixes as they are."""
 
 
 # ------------------------------------------------------------------------------------------ setpoints
@@ -361,6 +366,7 @@ class Px4Mock:
         self.failsafe: str | None = None
         self._now_ns = 0
         self._estimate: VehicleEstimate | None = None
+        self._nav: tuple[int, Vec, Vec] | None = None  # (t_ns, p̂, v̂) of the position estimator
         self._ctrl_params = cfg.controller
         self._hold_params = cfg.hold
         self._apply_params()
@@ -1151,6 +1157,8 @@ class Px4Mock:
             v = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
             accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) * (_G / 1000.0)
             prev = self._estimate
+            if np.all(np.isfinite(q)) and np.all(np.isfinite(p)) and np.all(np.isfinite(v)):
+                p, v = self._fuse_position(t_ns, q, p, v, prev.accel_B if prev is not None else accel)
             self._estimate = VehicleEstimate(
                 t_ns=t_ns,
                 q_WB=q,
@@ -1172,6 +1180,27 @@ class Px4Mock:
             self._send_actuators(int(msg.time_usec))
         elif mid == M.MAVLINK_MSG_ID_HIL_GPS:
             pass  # the mock's estimator is HIL_STATE_QUATERNION (ground truth); GPS is accepted and unused
+
+    def _fuse_position(self, t_ns: int, q: Vec, p_fix: Vec, v_fix: Vec, accel_B: Vec) -> tuple[Vec, Vec]:
+        """Complementary filter: propagate (p̂, v̂) with R(q)·f_B + g, pull toward the quantised fixes."""
+        tau = self.config.nav_filter_tau_s
+        nav = self._nav
+        dt = (t_ns - nav[0]) * 1e-9 if nav is not None else -1.0
+        if tau <= 0.0 or nav is None or not 0.0 < dt <= 0.1:  # first fix, a gap or time going back: reset
+            self._nav = (t_ns, p_fix.copy(), v_fix.copy())
+            return p_fix, v_fix
+        _, p_hat, v_hat = nav
+        a_W = quat.to_rotation_matrix(quat.normalize(q)) @ accel_B + np.array([0.0, 0.0, _G])
+        if not np.all(np.isfinite(a_W)):
+            a_W = np.zeros(3)
+        p_hat = p_hat + v_hat * dt + 0.5 * a_W * dt * dt
+        v_hat = v_hat + a_W * dt
+        k = min(1.0, dt / tau)
+        e_p = p_fix - p_hat
+        p_hat = p_hat + k * e_p
+        v_hat = v_hat + k * (v_fix - v_hat) + (k * k / dt) * 0.25 * e_p
+        self._nav = (t_ns, p_hat, v_hat)
+        return p_hat.copy(), v_hat.copy()
 
     def _send_actuators(self, time_usec: int) -> None:
         a = self._actuators

@@ -94,3 +94,42 @@ def test_closed_loop_over_hil_bytes_tracks_attitude_setpoint() -> None:
     assert abs(np.degrees(roll) - 10.0) < 1.0 and abs(np.degrees(pitch)) < 1.0
     assert abs(np.degrees(yaw) - 30.0) < 2.0
     assert body.p_W[2] < -0.5  # flying
+
+
+def _track_estimate(tau_s: float, accel_W: np.ndarray, v0: np.ndarray, seconds: float = 3.0) -> np.ndarray:
+    """Errors of the mock's position estimate along a constant-acceleration track sent as HIL bytes."""
+    from types import SimpleNamespace
+
+    from qmhil.sitl.hil import hil_messages
+
+    mock = Px4Mock(Px4MockConfig(nav_filter_tau_s=tau_s))
+    sim = MavCodec(1, 51)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    errs = []
+    for k in range(1, int(seconds * 250) + 1):
+        t = k * DT_NS
+        ts = t * 1e-9
+        p = np.array([0.003, -0.004, -1.5]) + v0 * ts + 0.5 * accel_W * ts * ts
+        v = v0 + accel_W * ts
+        f_B = accel_W - np.array([0.0, 0.0, 9.81])  # specific force, level attitude
+        s = SimpleNamespace(p_WB=p, v_WB=v, q_WB=q, omega_B=np.zeros(3), accel_B=f_B)
+        for msg in hil_messages(sim.mav, t, s):
+            mock.receive_sim(sim.encode(msg, t))
+        est = mock.estimate
+        assert est is not None
+        if ts > 1.0:
+            errs.append(np.concatenate([est.p_WB - p, est.v_WB - v]))
+    return np.array(errs)
+
+
+def test_position_estimate_smooths_the_hil_quantisation_without_lag() -> None:
+    # HIL_STATE_QUATERNION carries position in 1e-7 deg (~1.1 cm) and velocity in cm/s: used raw, the
+    # estimate jumps by those steps; the inertial-aided filter tracks a manoeuvre with no lag and far less error
+    a, v0 = np.array([0.4, -0.3, 0.1]), np.array([0.05, 0.2, 0.0])
+    raw = _track_estimate(0.0, a, v0)
+    fused = _track_estimate(0.1, a, v0)
+    rms = lambda e: np.sqrt(np.mean(e**2, axis=0))  # noqa: E731
+    assert rms(raw)[0] > 2e-3 and rms(raw)[3] > 2e-3  # the quantisation the raw fixes carry (north)
+    assert np.all(rms(fused)[:2] < 0.5 * rms(raw)[:2])  # horizontal position
+    assert np.all(rms(fused)[3:5] < 0.5 * rms(raw)[3:5])  # horizontal velocity
+    assert np.all(np.abs(fused.mean(axis=0)) < 2e-3)  # no lag bias on an accelerating track
