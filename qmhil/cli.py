@@ -73,6 +73,11 @@ def run_main(scenario: str, out: str | None = None, duration_s: float | None = N
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if not quiet:
         print(json.dumps(summary, indent=2))
+    if result.diverged_at_s is not None:
+        print(f"qmhil: {sc.name}: the closed loop diverged at t = {result.diverged_at_s:.3f} s (non-finite or "
+              f"unbounded plant state); the run stopped there, {out_dir}/summary.json and run.mcap cover it",
+              file=sys.stderr)
+        return 1
     return 0
 
 

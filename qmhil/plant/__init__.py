@@ -10,6 +10,7 @@ from qmhil.plant.physics import (
     VehicleState,
     arm_ik,
     initial_configuration,
+    state_is_sane,
 )
 
 __all__ = [
@@ -22,4 +23,5 @@ __all__ = [
     "VehicleState",
     "arm_ik",
     "initial_configuration",
+    "state_is_sane",
 ]

@@ -35,6 +35,7 @@ __all__ = [
     "ObjectMocap",
     "arm_ik",
     "initial_configuration",
+    "state_is_sane",
 ]
 
 Arr = NDArray[np.float64]
@@ -522,3 +523,10 @@ def _env_points(shape: str, size: tuple[float, float, float]) -> list[Arr]:
     hx, hy, hz = size
     return [np.array([sx * hx, sy * hy, sz * hz]) for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
 
+
+def state_is_sane(ps: PlantState, bound_m: float = 1.0e4) -> bool:
+    """Every pose and velocity finite and within ``bound_m`` (m, m/s) of the origin: False once the closed
+    loop has blown up (before the wire encoders overflow)."""
+    o = ps.object
+    parts = [o.p_W, o.v_W, o.q_WO] + [a for v in ps.vehicles for a in (v.q, v.v)]
+    return all(bool(np.all(np.isfinite(a)) and np.all(np.abs(a) < bound_m)) for a in parts)

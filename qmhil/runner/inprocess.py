@@ -58,7 +58,7 @@ from qmhil.link.pipe import LoopbackLink
 from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
 from qmhil.nodes.autopilot import hover_trim_torque_B
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic, VehicleCommand
-from qmhil.plant import Plant, PlantState, VehicleSensors
+from qmhil.plant import Plant, PlantState, VehicleSensors, state_is_sane
 from qmhil.recording.topics import RunTopics
 from qmhil.runner.metrics import MetricsAccumulator
 from qmhil.sitl.hil import StreamFramer, hil_messages, motor_commands
@@ -82,6 +82,8 @@ class RunResult:
     final_state: PlantState
     links: list[dict[str, Any]] = field(default_factory=list)
     """Per vehicle: link state and counters, the mock's mode and counters (not part of ``summary.json``)."""
+    diverged_at_s: float | None = None
+    """Scenario time at which the plant state went non-finite or unbounded; the run stopped there."""
 
 
 @dataclass
@@ -190,6 +192,7 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     wall0 = time.perf_counter()
     last_progress = 0
     commands: list[VehicleCommand] = cmds
+    diverged_at: float | None = None
     for k in range(steps):
         t_ns = k * dt_ns
         t_link = t_ns + preroll_ns
@@ -228,6 +231,9 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
                 w.pipe.pump(t_link)
                 torque[i, : m_arm[i]] = out.joint_torque_Nm
         if due_ap:
+            if not state_is_sane(ps):  # the closed loop blew up: stop here, keep what was recorded
+                diverged_at = t_ns * 1e-9
+                break
             for i, w in enumerate(wires):
                 motor[i] = w.hil_step(t_link, sensors[i])
         ps = plant.step(ps, motor, torque)
@@ -236,10 +242,11 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
             last_progress = k
             progress(ps.t_ns * 1e-9)
     wall = time.perf_counter() - wall0
-    topics.end(ps.t_ns, duration_s=steps * dt_ns * 1e-9, wall_s=wall, steps=steps, preroll_s=preroll_ns * 1e-9,
+    reached_s = (steps * dt_ns if diverged_at is None else ps.t_ns) * 1e-9
+    topics.end(ps.t_ns, duration_s=reached_s, wall_s=wall, steps=steps, preroll_s=preroll_ns * 1e-9,
                preroll_wall_s=preroll_wall)
     summary = metrics.summary()
-    return RunResult(summary, ps, [w.stats() for w in wires])
+    return RunResult(summary, ps, [w.stats() for w in wires], diverged_at)
 
 
 def _preroll(wires: list[VehicleWires], agents: list[AgentLogic], sensors0: list[VehicleSensors],

@@ -58,3 +58,24 @@ def test_a_team_that_cannot_engage_fails_with_the_link_states(monkeypatch):
     monkeypatch.setattr(inprocess, "MAX_PREROLL_S", 0.5)  # shorter than PX4's > 1 s setpoint pre-stream
     with pytest.raises(RuntimeError, match=r"not in OFFBOARD after 0.5 s of pre-roll: vehicle 0: link prestream"):
         run_scenario(load_scenario(FIG5), duration_s=0.1)
+
+
+def test_a_diverging_loop_stops_the_run_cleanly(tmp_path):
+    # a contact 10^4x too stiff for the 1 kHz integrator: the plant blows up within milliseconds; the run
+    # stops there with a one-line message and exit 1, leaving a closed recording and a summary of what ran
+    import json
+    import subprocess
+    import sys
+
+    from qmhil.log.info import info
+
+    out = tmp_path / "div"
+    argv = [sys.executable, "-m", "qmhil.cli", "run", str(FIG5.parent / "transport.toml"), "--duration", "2",
+            "--out", str(out), "--quiet", "--set", "object.contact_stiffness_N_per_m=1e7"]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stderr
+    assert "diverged at t = " in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert 0.0 < s["duration_s"] < 2.0
+    assert info(out / "run.mcap")["closed_cleanly"]
