@@ -10,7 +10,9 @@ reads its autopilot's parameters back (:class:`ParamReadback`, published on ``ve
 
 from __future__ import annotations
 
+import ctypes
 import json
+import os
 import resource
 import signal
 import sys
@@ -28,8 +30,8 @@ from qmhil.bus.messages import AgentTiming, AutopilotParams, LoopStats
 from qmhil.bus.session import BusConfig, Mode
 from qmhil.config import Scenario
 
-__all__ = ["READBACK_PARAMS", "STATS_PREFIX", "AgentTimer", "LoopMeter", "ParamReadback", "bus_config", "emit_stats",
-           "log", "mavlink_msgids", "stop_on_signals"]
+__all__ = ["PARENT_ENV", "READBACK_PARAMS", "STATS_PREFIX", "AgentTimer", "LoopMeter", "ParamReadback", "bus_config",
+           "emit_stats", "follow_parent", "log", "mavlink_msgids", "stop_on_signals"]
 
 READBACK_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DL_LOSS_T", "NAV_DLL_ACT", "COM_RC_IN_MODE",
                    "COM_DISARM_LAND", "MPC_THR_HOVER", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MC_ROLLRATE_P",
@@ -38,6 +40,10 @@ READBACK_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DL_LOSS_T", "NAV_DLL_
 _ATTITUDE_QUATERNION = 31
 
 STATS_PREFIX = "QMHIL_STATS "
+PARENT_ENV = "QMHIL_SITL_PARENT_PID"
+"""Set by ``qmhil sitl`` in its children's environment: the orchestrator's pid (see :func:`follow_parent`)."""
+_PR_SET_PDEATHSIG = 1
+_ORPHAN_GRACE_S = 10
 
 
 @contextmanager
@@ -54,11 +60,38 @@ def stop_on_signals(restore: bool = False) -> Iterator[threading.Event]:
         stop.set()
 
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    if not follow_parent():
+        stop.set()  # started by an orchestrator that is already gone
     try:
         yield stop
     finally:
         for s, h in old.items():
             signal.signal(s, h if restore else signal.SIG_IGN)
+        if _orphaned():
+            # Nobody is left to escalate if the wind-down hangs (e.g. a bus session closing with its router
+            # gone): the kernel ends the process after a grace period (SIGALRM's default action).
+            signal.signal(signal.SIGALRM, signal.SIG_DFL)
+            signal.alarm(_ORPHAN_GRACE_S)
+
+
+def follow_parent() -> bool:
+    """A child of ``qmhil sitl`` asks the kernel for SIGTERM when the orchestrator dies, however it dies
+    (SIGKILL included: its own clean-up cannot run then), so no child outlives it. Linux only; elsewhere, and
+    for a process not started by ``qmhil sitl``, nothing happens. False if the orchestrator is already gone."""
+    want = os.environ.get(PARENT_ENV)
+    if not want or not sys.platform.startswith("linux"):
+        return True
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        return True
+    return str(os.getppid()) == want  # checked after the request: no window where the death goes unseen
+
+
+def _orphaned() -> bool:
+    want = os.environ.get(PARENT_ENV)
+    return bool(want) and str(os.getppid()) != want
 
 
 def bus_config(sc: Scenario, mode: Mode | None = None, endpoint: str | None = None) -> BusConfig:

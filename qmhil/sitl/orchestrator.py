@@ -45,7 +45,7 @@ import qmhil
 from qmhil.bus import messages as bm
 from qmhil.bus.session import Bus, BusConfig
 from qmhil.config import Scenario
-from qmhil.procs.common import STATS_PREFIX
+from qmhil.procs.common import PARENT_ENV, STATS_PREFIX
 from qmhil.sitl.summary import read_recording, summarize
 
 __all__ = ["Child", "RunOutcome", "main", "child_commands"]
@@ -343,6 +343,7 @@ def _child_env() -> dict[str, str]:
     root = str(Path(qmhil.__file__).resolve().parent.parent)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env.setdefault("RUST_LOG", "error")
+    env[PARENT_ENV] = str(os.getpid())  # children ask for SIGTERM if we die (qmhil.procs.common.follow_parent)
     return env
 
 

@@ -5,13 +5,25 @@ are reported in both summaries, not asserted (they are not zero yet; see the iss
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
-from sitl_helpers import ROOT, child_env, child_pids, kill_all, loopback_overrides, running
+from sitl_helpers import (
+    ROOT,
+    child_env,
+    child_pids,
+    kill_all,
+    log_has,
+    loopback_overrides,
+    running,
+    start_sitl,
+    wait_for,
+)
 
 from qmhil.config import load_scenario
 from qmhil.runner.inprocess import run_scenario
@@ -46,3 +58,22 @@ def test_scenario_in_sitl_matches_inprocess(name: str, tmp_path: Path) -> None:
     assert sitl["contact_losses"] == 0
     assert sitl["object_pos_err_rms_m"] <= 1.5 * ip["object_pos_err_rms_m"] + 0.01, (sitl["object_pos_err_rms_m"],
                                                                                       ip["object_pos_err_rms_m"])
+
+
+def test_children_stop_when_the_orchestrator_is_killed(tmp_path: Path) -> None:
+    # SIGKILL leaves `qmhil sitl` no chance to clean up: its children must notice on their own (the kernel's
+    # parent-death signal) and stop cleanly, the recorder closing its file.
+    from qmhil.log.info import info
+
+    proc = start_sitl(tmp_path, 60.0, loopback_overrides())
+    try:
+        assert wait_for(lambda: log_has(tmp_path, "plant", "releasing the team") or proc.poll() is not None)
+        pids = child_pids(tmp_path)
+        assert len(pids) >= 9 and proc.poll() is None
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        assert wait_for(lambda: not [n for n, p in pids.items() if running(p)], timeout_s=120.0), \
+            [n for n, p in pids.items() if running(p)]
+        assert info(tmp_path / "run.mcap")["closed_cleanly"]
+    finally:
+        kill_all(proc, tmp_path)
