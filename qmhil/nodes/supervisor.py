@@ -7,7 +7,8 @@ The same object runs in ``qmhil run`` (simulated clock) and in the ``qmhil super
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -99,22 +100,48 @@ class SupervisorLogic:
             )  # fmt: skip
         self.behavior = ObjectBehavior(BehaviorParams(mode=b.mode, impedance=imp, adaptive=adaptive))
         self.trajectory = build_trajectory(b.trajectory, np.asarray(o.initial_position_W_m, dtype=float))
-        a = sc.allocation
         self.n = len(sc.vehicles)
-        self.allocator: PyramidAllocator | SocpAllocator
-        if a.method == "osqp":
-            self.allocator = PyramidAllocator(self.n, o.mu, a.alpha_s, a.alpha_n, slip_margin=a.slip_margin,
-                                              fn_min=a.fn_min_N, pyramid_facets=a.pyramid_facets)
-        else:
-            self.allocator = SocpAllocator(self.n, o.mu, a.alpha_s, a.alpha_n, slip_margin=a.slip_margin,
-                                           fn_min=a.fn_min_N)
+        self.allocator = self._make_allocator(self.n)
+        # the allocators of the teams left after agents are lost, built on first use (redistribution)
+        self._subset_allocators: dict[tuple[int, ...], PyramidAllocator | SocpAllocator] = {}
         self.grasp_O = np.array([v.grasp_point_O_m for v in sc.vehicles], dtype=float)
         nrm = np.array([v.grasp_normal_O for v in sc.vehicles], dtype=float)
         self.normal_O = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-        self.fn_max = np.full(self.n, a.fn_max_N)
+        self.fn_max = np.full(self.n, sc.allocation.fn_max_N)
         self.dt_s = 1.0 / sc.rates.supervisor_hz
         # yaw of each vehicle: facing the object along the horizontal inward normal
         self.yaw_d = np.array([np.arctan2(n[1], n[0]) for n in self.normal_O])
+
+    def _make_allocator(self, n: int) -> PyramidAllocator | SocpAllocator:
+        a, mu = self.sc.allocation, self.sc.object.mu
+        if a.method == "osqp":
+            return PyramidAllocator(n, mu, a.alpha_s, a.alpha_n, slip_margin=a.slip_margin, fn_min=a.fn_min_N,
+                                    pyramid_facets=a.pyramid_facets)
+        return SocpAllocator(n, mu, a.alpha_s, a.alpha_n, slip_margin=a.slip_margin, fn_min=a.fn_min_N)
+
+    def _allocate(self, wrench: Arr, pts: Arr, normals: Arr, com: Arr, active: Sequence[bool] | None
+                  ) -> AllocationResult:
+        """The wrench over the active contacts only; a lost vehicle's contact carries nothing."""
+        if active is None or all(active):
+            return self.allocator.solve(wrench, pts, normals, com, self.fn_max)
+        idx = tuple(i for i, a in enumerate(active) if a)
+        if len(idx) < 2:  # one grasp (or none) cannot hold the object against its weight
+            z = np.zeros(self.n)
+            return AllocationResult(np.zeros((self.n, 3)), z, np.zeros((self.n, 2)), False,
+                                    float(np.linalg.norm(wrench)), 0.0, "infeasible", "wrench", z, 0)
+        alloc = self._subset_allocators.get(idx)
+        if alloc is None:
+            alloc = self._subset_allocators[idx] = self._make_allocator(len(idx))
+        sel = list(idx)
+        sub = alloc.solve(wrench, pts[sel], normals[sel], com, self.fn_max[sel])
+
+        def full(x: Arr) -> Arr:
+            out = np.zeros((self.n, *x.shape[1:]))
+            out[sel] = x
+            return out
+
+        return replace(sub, forces_W=full(sub.forces_W), f_n=full(sub.f_n), f_s=full(sub.f_s),
+                       friction_margin=full(sub.friction_margin))
 
     def init_state(self) -> SupervisorState:
         return SupervisorState(self.behavior.init_state(), np.zeros((self.n, 3)))
@@ -122,16 +149,24 @@ class SupervisorLogic:
     def reference(self, t_s: float) -> ObjectReference:
         return self.trajectory(t_s)
 
-    def step(self, st: SupervisorState, t_s: float, obj: ObjectEstimate, f_ext_W: Arr | None = None
+    def step(self, st: SupervisorState, t_s: float, obj: ObjectEstimate, f_ext_W: Arr | None = None,
+             active: Sequence[bool] | None = None
              ) -> tuple[SupervisorState, list[VehicleCommand], AllocationResult, ObjectReference, Arr]:
+        """One tick. ``active`` (per vehicle, default all): agents still alive; the wrench is redistributed
+        over those (DESIGN §6), and ``AllocationResult.feasible`` False then says the rest cannot hold it."""
         ref = self.trajectory(t_s)
         bstate, wrench = self.behavior.step(st.behavior, ref, obj, f_ext_W, self.dt_s)
         R_o = quat_to_rot(obj.q_W_O)
         r = self.grasp_O @ R_o.T  # contact offsets in the world
         pts = obj.p_W + r
         normals = self.normal_O @ R_o.T
-        res = self.allocator.solve(wrench, pts, normals, obj.p_W, self.fn_max)
-        forces = res.forces_W if res.feasible else st.last_forces_O_W
+        res = self._allocate(wrench, pts, normals, obj.p_W, active)
+        if res.feasible:
+            forces = res.forces_W
+        else:
+            forces = st.last_forces_O_W.copy()
+            if active is not None:
+                forces[[i for i, a in enumerate(active) if not a]] = 0.0
         R_d = quat_to_rot(ref.q_W_O)
         r_ref = self.grasp_O @ R_d.T
         # anchor of the agents' tangential impedance: the reference pose, but never more than

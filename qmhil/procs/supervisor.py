@@ -7,8 +7,9 @@ publishes ``vehicle/<i>/setpoint`` (stamped with the object state's ``t_ns``), `
 and ``supervisor/allocation`` (solve time, feasibility, margins, which agents are alive).
 
 An object state that stops arriving stops the supervisor (its setpoints then go stale at the agents,
-which hold and land). Agent liveliness is watched and reported; the redistribution among the remaining
-vehicles on an agent's loss (DESIGN §6) is not implemented yet.
+which hold and land). Agent liveliness is watched (DESIGN §6): once an agent's token is gone its vehicle
+is out of the team and the wrench is redistributed over the others; if they cannot hold the object, the
+supervisor aborts (exit 4, its liveliness dropped), so every agent holds its grasp and then lands.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
     meter = LoopMeter(period_ns)
     wake = threading.Event()
     lost_agents: list[tuple[int, int]] = []
+    rc = 0
     with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus:
         k = bus.keys
         obj_in = bus.latest(k.object_state(), bm.ObjectState, on_update=lambda _m: wake.set())
@@ -80,7 +82,16 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
             last_t[0] = o.t_ns
             est = ObjectEstimate(o.t_ns, np.array(o.p_W), np.array(o.v_W), np.array(o.q_W_O), np.array(o.omega_W))
             t0 = time.perf_counter_ns()
-            state, cmds, alloc, ref, wrench = logic.step(state, o.t_run_ns * 1e-9, est)
+            lost = {i for _, i in lost_agents}
+            active = [i not in lost for i in range(n)] if lost else None
+            state, cmds, alloc, ref, wrench = logic.step(state, o.t_run_ns * 1e-9, est, active=active)
+            if lost and not alloc.feasible:
+                # controlled abort (DESIGN §6): the agents left cannot hold the object; stop commanding and
+                # drop our liveliness, so every agent holds its grasp and then lands on its own
+                log("supervisor", f"t={o.t_ns * 1e-9:.3f}: agents {sorted(set(range(n)) - lost)} cannot hold the "
+                    f"object without {sorted(lost)} ({alloc.violated}): aborting")
+                rc = 4
+                break
             solve_us = (time.perf_counter_ns() - t0) * 1e-3
             for i, cmd in enumerate(cmds):
                 sp_out[i].put(bm.VehicleSetpoint.from_command(cmd, vehicle=i, t_ns=o.t_ns, pub_wall_ns=time.time_ns()))
@@ -99,6 +110,6 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
     emit_stats("supervisor", 0, {"loop": meter.as_dict(), "agents_lost": lost_agents,
                                  "setpoints_refused": sum(p.refused for p in sp_out),
                                  "reports_refused": alloc_out.refused, "object_rejected": obj_in.rejected,
-                                 "reanswers": reanswers})
-    return 0
+                                 "reanswers": reanswers, "aborted": rc != 0})
+    return rc
 

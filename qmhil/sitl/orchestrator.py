@@ -249,16 +249,18 @@ def _run(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, startu
 def _check(kids: list[Child], interrupted: list[bool]) -> RunOutcome | None:
     if interrupted[0]:
         return RunOutcome("interrupted", "SIGINT/SIGTERM")
-    if not _dead(kids):
+    initial = _dead(kids)
+    if not initial:
         return None
-    # one death often takes others with it (the plant gone → its autopilots' connections reset): let
-    # them finish dying, then name the likeliest cause, the most upstream failed process
+    # one death often takes others with it (the plant gone → its autopilots' connections reset; an agent
+    # gone → the supervisor's controlled abort): let them finish dying, then name the likeliest cause: of
+    # those dead when first seen, the most upstream failed process
     end = time.monotonic() + 1.0
     while time.monotonic() < end:
         time.sleep(0.05)
         _ = [c.poll() for c in kids]
     dead = _dead(kids)
-    failed = [c for c in dead if c.exit_code != 0] or dead
+    failed = [c for c in initial if c.exit_code != 0] or [c for c in dead if c.exit_code != 0] or dead
     first = min(failed, key=lambda c: _CAUSE_ORDER.index(c.role))
     others = ", ".join(f"{c.name} (code {c.exit_code})" for c in dead if c is not first)
     reason = f"{first.name} (pid {first.pid}) exited early with code {first.exit_code}"

@@ -157,6 +157,8 @@ def test_a_child_dying_early_fails_the_run_naming_it(tmp_path: Path) -> None:
         assert proc.returncode == 1, err[-3000:]
         assert "agent-1" in err and "code -9" in err
         assert "last stderr lines of agent-1" in err
+        # the two left cannot hold the sphere: the supervisor's controlled abort (DESIGN §6), not a hang
+        assert "cannot hold the object without [1]" in (tmp_path / "logs" / "supervisor.err").read_text()
         summary = json.loads((tmp_path / "summary.json").read_text())
         assert summary["sitl"]["ended"] == "failed" and "agent-1" in summary["sitl"]["reason"]
         assert not [n for n, p in child_pids(tmp_path).items() if running(p)], "children left running"
