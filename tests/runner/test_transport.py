@@ -1,6 +1,6 @@
 """configs/transport.toml in process: the team lifts the object 0.5 m off the ground, carries it 1 m and sets
-it down without losing a contact. Slip events are reported, not asserted: the stop after the carry and the
-set-down still slip a grasp a few times (see the issue note)."""
+it down without a slip or a lost contact (the configured seed; other seeds still slip a grasp now and then,
+see the issue note)."""
 
 from pathlib import Path
 
@@ -14,7 +14,7 @@ TRANSPORT = Path(__file__).resolve().parents[2] / "configs" / "transport.toml"
 
 
 @pytest.mark.slow
-def test_lifted_carried_set_down_holding_every_contact():
+def test_lifted_carried_set_down_without_slip():
     sc = load_scenario(TRANSPORT)
     path: list[tuple[float, np.ndarray]] = []
 
@@ -28,11 +28,12 @@ def test_lifted_carried_set_down_holding_every_contact():
     p = np.array([p[1] for p in path])
     p0 = np.asarray(sc.object.initial_position_W_m, dtype=float)
     lift = p0[2] - p[:, 2]  # NED: up is −z
-    # lifted: at least 0.45 m of the commanded 0.5 m, held while the carry goes on (4-8 s)
-    carry = (t >= 4.5) & (t <= 7.5)
+    # lifted: at least 0.45 m of the commanded 0.5 m, held through the pause and the carry (4-10 s)
+    carry = (t >= 4.5) & (t <= 9.5)
     assert lift[carry].min() >= 0.45
     # carried 1 m along x and set down where the waypoints end, back on the ground
     assert p[-1, 0] - p0[0] == pytest.approx(1.0, abs=0.05)
     assert abs(p[-1, 1] - p0[1]) <= 0.05
     assert abs(lift[-1]) <= 0.02
     assert s["contact_losses"] == 0
+    assert s["slip_events"] == 0
