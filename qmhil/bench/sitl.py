@@ -47,7 +47,7 @@ def run(config: Path, duration_s: float = 3.0, speed: float = 1.0, out: Path | N
     sc = load_scenario(config)
     n = len(sc.vehicles)
     out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="qmhil-bench-sitl-"))
-    sets = _loopback_sets(n)
+    sets = loopback_sets(n)
     endpoint = sets[0].split("=", 1)[1]
     argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(config), "--out", str(out_dir), "--duration",
             repr(duration_s), "--speed", repr(speed), "--quiet"]
@@ -178,8 +178,9 @@ def _f(v: Any, digits: int = 0) -> str:
     return "—" if v is None else f"{v:,.{digits}f}"
 
 
-def _loopback_sets(n: int) -> list[str]:
-    """``--set`` values putting every endpoint of the run on free loopback ports (router, simulator, MAVLink)."""
+def loopback_sets(n: int) -> list[str]:
+    """``--set`` values putting every endpoint of an ``n``-vehicle run on free loopback ports (router,
+    simulator, MAVLink); also what the SITL tests use."""
     tcp = _free_base(n + 1, socket.SOCK_STREAM)
     udp = _free_base(2 * n, socket.SOCK_DGRAM)
     return [f"network.zenoh_router_endpoint=tcp/127.0.0.1:{tcp}", f"network.simulator_port_base={tcp + 1}",

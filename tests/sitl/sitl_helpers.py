@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,40 +12,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 import qmhil
+from qmhil.bench.sitl import loopback_sets
 
 ROOT = Path(qmhil.__file__).resolve().parent.parent
 TRANSPORT = ROOT / "configs" / "transport.toml"
 
 
-def _free(port: int, kind: int) -> bool:
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_port_base(n: int, kind: int = socket.SOCK_DGRAM, rng: random.Random | None = None) -> int:
-    """A base port with ``n`` consecutive free ports of ``kind`` on 127.0.0.1."""
-    r = rng or random.Random()
-    for _ in range(200):
-        base = r.randrange(20000, 60000 - n)
-        if all(_free(base + k, kind) for k in range(n)):
-            return base
-    raise RuntimeError("no free port range found")
-
-
 def loopback_overrides(n_vehicles: int = 3) -> list[str]:
     """``--set`` values putting every endpoint of a run on free loopback ports."""
-    tcp = free_port_base(n_vehicles + 1, socket.SOCK_STREAM)  # the router, then the simulator ports
-    udp = free_port_base(2 * n_vehicles)  # agents, then autopilots
-    return [
-        f"network.zenoh_router_endpoint=tcp/127.0.0.1:{tcp}",
-        f"network.simulator_port_base={tcp + 1}",
-        f"network.mavlink_agent_port_base={udp}",
-        f"network.mavlink_autopilot_port_base={udp + n_vehicles}",
-    ]
+    return loopback_sets(n_vehicles)
 
 
 def child_env() -> dict[str, str]:
@@ -56,9 +29,12 @@ def child_env() -> dict[str, str]:
     return env
 
 
-def start_sitl(out: Path, duration_s: float, sets: list[str], *extra: str) -> subprocess.Popen[bytes]:
-    argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(TRANSPORT), "--out", str(out), "--duration",
-            str(duration_s), "--quiet", *extra]
+def start_sitl(out: Path, duration_s: float | None, sets: list[str], *extra: str,
+               scenario: Path = TRANSPORT) -> subprocess.Popen[bytes]:
+    """``qmhil sitl scenario`` (its own duration if ``duration_s`` is None) in a new session, pipes captured."""
+    argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(scenario), "--out", str(out), "--quiet", *extra]
+    if duration_s is not None:
+        argv += ["--duration", str(duration_s)]
     for s in sets:
         argv += ["--set", s]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,

@@ -8,15 +8,12 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 from sitl_helpers import (
     ROOT,
-    child_env,
     child_pids,
     kill_all,
     log_has,
@@ -32,18 +29,13 @@ from qmhil.runner.inprocess import run_scenario
 pytestmark = pytest.mark.slow
 
 
-def _sitl(scenario: Path, out: Path) -> tuple[dict[str, Any], str]:
-    argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(scenario), "--out", str(out), "--quiet"]
-    for s in loopback_overrides(len(load_scenario(scenario).vehicles)):
-        argv += ["--set", s]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
-                            env=child_env(), start_new_session=True)
+def _sitl(scenario: Path, out: Path) -> dict[str, Any]:
+    proc = start_sitl(out, None, loopback_overrides(len(load_scenario(scenario).vehicles)), scenario=scenario)
     try:
         _, err = proc.communicate(timeout=1200)
-        text = err.decode(errors="replace")
-        assert proc.returncode == 0, text[-3000:]
+        assert proc.returncode == 0, err.decode(errors="replace")[-3000:]
         assert not [n for n, pid in child_pids(out).items() if running(pid)], "children left running"
-        return json.loads((out / "summary.json").read_text()), text
+        return json.loads((out / "summary.json").read_text())
     finally:
         kill_all(proc, out)
 
@@ -54,7 +46,7 @@ def _sitl(scenario: Path, out: Path) -> tuple[dict[str, Any], str]:
 @pytest.mark.parametrize("name", ["paper_fig5"])
 def test_scenario_in_sitl_matches_inprocess(name: str, tmp_path: Path) -> None:
     scenario = ROOT / "configs" / f"{name}.toml"
-    sitl, _ = _sitl(scenario, tmp_path)
+    sitl = _sitl(scenario, tmp_path)
     ip = run_scenario(load_scenario(scenario)).summary
     for p in sitl["sitl"]["processes"].values():
         assert p["exit_code"] == 0, p
