@@ -44,6 +44,7 @@ def run_main(scenario: str, out: str | None = None, duration_s: float | None = N
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from qmhil.procs.recorder import readback_metadata
     from qmhil.recording import McapRecorder, recording_metadata
     from qmhil.runner.inprocess import run_scenario
 
@@ -69,6 +70,8 @@ def run_main(scenario: str, out: str | None = None, duration_s: float | None = N
         result = run_scenario(sc, duration_s=duration_s, progress=lambda t: prog.update(task, completed=t),
                               sink=rec.write)
         prog.update(task, completed=total)
+        if result.autopilot_readback:
+            rec.add_metadata("autopilot.readback", readback_metadata(result.autopilot_readback))
     summary = {"scenario": sc.name, "seed": sc.random_seed, **result.summary}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if not quiet:

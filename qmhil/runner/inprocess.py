@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from firmware_mocks.px4 import Px4Mock
+from qmhil.bus.messages import AutopilotParams
 from qmhil.config import Scenario
 from qmhil.link.agent_io import AGENT_TELEMETRY_HZ, agent_link, control_telemetry, telemetry_fresh
 from qmhil.link.codec import MavCodec, mavlink
@@ -59,6 +60,7 @@ from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
 from qmhil.nodes.autopilot import hover_trim_torque_B
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic, VehicleCommand
 from qmhil.plant import Plant, PlantState, VehicleSensors, state_is_sane
+from qmhil.procs.common import ParamReadback
 from qmhil.recording.topics import RunTopics
 from qmhil.runner.metrics import MetricsAccumulator
 from qmhil.sitl.hil import StreamFramer, hil_messages, motor_commands
@@ -83,6 +85,8 @@ class RunResult:
     links: list[dict[str, Any]] = field(default_factory=list)
     """Per vehicle: link state and counters, the mock's mode and counters (not part of ``summary.json``)."""
     diverged_at_s: float | None = None
+    autopilot_readback: dict[int, AutopilotParams] = field(default_factory=dict)
+    """Per vehicle: the autopilot parameters its agent read back over MAVLink during the pre-roll."""
     """Scenario time at which the plant state went non-finite or unbounded; the run stopped there."""
 
 
@@ -177,7 +181,7 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     for i, w in enumerate(wires):
         w.link.tap = topics.mavlink_tap(i)  # every MAVLink message both ways, recorded (with a sink)
     wall_pre0 = time.perf_counter()
-    preroll_ns = _preroll(wires, agents, sensors, cmds, dt_ns, periods)
+    preroll_ns, readback = _preroll(wires, agents, sensors, cmds, dt_ns, periods)
     preroll_wall = time.perf_counter() - wall_pre0
     topics.link_offset_ns = preroll_ns
     for i, w in enumerate(wires):  # the run starts from a trimmed hover: each rate integrator holds its arm's moment
@@ -246,12 +250,16 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     topics.end(ps.t_ns, duration_s=reached_s, wall_s=wall, steps=steps, preroll_s=preroll_ns * 1e-9,
                preroll_wall_s=preroll_wall)
     summary = metrics.summary()
-    return RunResult(summary, ps, [w.stats() for w in wires], diverged_at)
+    return RunResult(summary, ps, [w.stats() for w in wires], diverged_at, readback)
 
 
 def _preroll(wires: list[VehicleWires], agents: list[AgentLogic], sensors0: list[VehicleSensors],
-             cmds: list[VehicleCommand], dt_ns: int, periods: dict[str, int]) -> int:
-    """Engage every link with the plant held still; the link time (ns) at which the team is released."""
+             cmds: list[VehicleCommand], dt_ns: int, periods: dict[str, int]
+             ) -> tuple[int, dict[int, AutopilotParams]]:
+    """Engage every link with the plant held still; the link time (ns) at which the team is released, and
+    the autopilot parameters each agent read back over MAVLink meanwhile (as the SITL agents do)."""
+    readers = [ParamReadback(w.index) for w in wires]
+    readback: dict[int, AutopilotParams] = {}
     align = math.lcm(dt_ns, *periods.values())
     if align > 1_000_000_000:
         align = math.lcm(dt_ns, periods["autopilot"])
@@ -277,10 +285,12 @@ def _preroll(wires: list[VehicleWires], agents: list[AgentLogic], sensors0: list
                 sp = setpoints[i]
                 if sp is not None:
                     w.link.send_attitude_target(t, sp[0], sp[1])
+                if (got := readers[i].tick(w.link, t)) is not None:
+                    readback[w.index] = got
                 w.pipe.pump(t)
         if t % periods["autopilot"] == 0:
             for i, w in enumerate(wires):
                 w.hil_step(t, sensors0[i])  # held still: the motor commands move nothing
         t += dt_ns
         engaged = engaged or all(w.link.state == LinkState.OFFBOARD_ACTIVE for w in wires)
-    return t
+    return t, readback

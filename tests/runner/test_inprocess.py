@@ -79,3 +79,16 @@ def test_a_diverging_loop_stops_the_run_cleanly(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert 0.0 < s["duration_s"] < 2.0
     assert info(out / "run.mcap")["closed_cleanly"]
+
+
+def test_recording_carries_the_parameters_read_back_from_each_autopilot(tmp_path):
+    _, out = _run(tmp_path, "readback")
+    sc = load_scenario(FIG5)
+    with open(out / "run.mcap", "rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    rb = meta["autopilot.readback"]
+    assert rb["vehicles"] == "0,1,2" and "PARAM_REQUEST_READ" in rb["source"]
+    for i in range(3):  # read over MAVLink from the mock, equal to what the scenario configured
+        assert float(rb[f"{i}.COM_OF_LOSS_T"]) == sc.autopilot.com_of_loss_t_s
+        assert float(rb[f"{i}.COM_OBL_RC_ACT"]) == sc.autopilot.com_obl_rc_act
+        assert f"{i}.missing" not in rb
