@@ -277,6 +277,9 @@ class PlantTruth(BusMessage, frozen=True, kw_only=True):
     """Scenario times of every new contact (grasp re-touch or environment), s."""
     realtime_factor: float
     loop: LoopStats = msgspec.field(default_factory=LoopStats)
+    vehicle_q: tuple[tuple[float, ...], ...] = ()
+    """Each vehicle's generalised coordinates (base position NED, ZYX angles yaw-pitch-roll, arm joints), for
+    the recorder's Foxglove scene."""
 
 
 MESSAGE_TYPES: dict[str, type[BusMessage]] = {

@@ -386,7 +386,7 @@ def _truth(t: int, phase: bm.Phase, ps: PlantState, metrics: ContactLog, rtf: fl
         slip_events=int(ps.slip_events), contact_losses=int(ps.contact_losses),
         min_friction_margin_N=float(margin) if np.isfinite(margin) else None,
         new_contacts_s=tuple(round(x, 6) for x in metrics.new_contact_t[:_MAX_NEW_CONTACTS]),
-        realtime_factor=float(rtf), loop=loop,
+        realtime_factor=float(rtf), loop=loop, vehicle_q=tuple(tuple(float(x) for x in v.q) for v in ps.vehicles),
     )  # fmt: skip
 
 

@@ -19,6 +19,11 @@ them on ``vehicle/<i>/params`` (recorded like any message); when the recording e
 vehicle is also written as the MCAP metadata record ``autopilot.readback`` (``<i>.<NAME>`` → value; MCAP
 allows metadata anywhere before the summary section, so a killed recorder's file lacks only this record).
 
+Foxglove: from the plant's truth (which carries every vehicle's generalised coordinates) the recorder writes
+``/tf`` (``foxglove.FrameTransform``: object, each base and end-effector) and ``/scene``
+(``foxglove.SceneUpdate``: object, bases, rotors, arm links, ground, blocks) at 20 Hz, as the in-process
+runner does, so Foxglove's 3D panel shows the team moving.
+
 Stops on SIGINT/SIGTERM: drains what has arrived, then finishes the file (summary and footer).
 """
 
@@ -30,16 +35,21 @@ import platform
 import queue
 import time
 from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
 
 from qmhil import __version__
 from qmhil.bus.keys import TeamKeys
-from qmhil.bus.messages import MESSAGE_TYPES, AutopilotParams, BusMessage, MessageError, decode, schema
+from qmhil.bus.messages import MESSAGE_TYPES, AutopilotParams, BusMessage, MessageError, PlantTruth, decode, schema
 from qmhil.bus.session import Bus
 from qmhil.config import Scenario, scenario_to_dict
 from qmhil.procs.common import bus_config, emit_stats, log, stop_on_signals
 from qmhil.recording import McapRecorder, TopicSpec
 from qmhil.recording import recording_metadata as run_metadata
+from qmhil.recording.foxglove import TeamScene
 from qmhil.recording.mavlink import DIRECTIONS, mavlink_spec, parse_mavlink_topic
+from qmhil.recording.topics import SCENE_HZ
 
 __all__ = ["main", "readback_metadata", "recording_metadata"]
 
@@ -80,7 +90,7 @@ def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None, du
     path = Path(out)
     inbox: queue.SimpleQueue[tuple[str, bytes, int]] = queue.SimpleQueue()
     counts: dict[str, int] = {"messages": 0, "invalid": 0, "alive_events": 0}
-    st = _State()
+    st = _State(sc)
     with stop_on_signals() as stop, McapRecorder(path, recording_metadata(sc, duration_s)) as rec:
         with Bus(bus_config(sc, endpoint=endpoint)) as bus:
             keys = bus.keys
@@ -99,10 +109,32 @@ def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None, du
 
 
 class _State:
-    def __init__(self) -> None:
+    def __init__(self, sc: Scenario) -> None:
+        self.sc = sc
         self.last_t = 0
         self.registered: set[str] = set()
         self.params: dict[int, AutopilotParams] = {}
+        self.scene: TeamScene | None = None
+        self.next_scene_ns = 0
+
+
+def _write_scene(msg: PlantTruth, rx_ns: int, rec: McapRecorder, st: _State) -> None:
+    """``/tf`` and ``/scene`` (Foxglove's schemas) from the plant's truth, at most :data:`SCENE_HZ`, as in
+    process: the object, every base, rotor, arm link and end-effector, the ground and the blocks."""
+    if st.scene is None:
+        from qmhil.plant import Plant  # the vehicles' Pinocchio models for the arm kinematics
+
+        st.scene = TeamScene(Plant(st.sc))
+    period = round(1e9 / SCENE_HZ)
+    st.next_scene_ns = (msg.t_ns // period + 1) * period
+    if len(msg.vehicle_q) != len(st.sc.vehicles):
+        return
+    ps = SimpleNamespace(t_ns=msg.t_ns,
+                         object=SimpleNamespace(p_W=np.asarray(msg.object_p_W), q_WO=np.asarray(msg.object_q_W_O)),
+                         vehicles=[SimpleNamespace(q=np.asarray(q, dtype=float)) for q in msg.vehicle_q])
+    for tf in st.scene.transforms(ps):
+        rec.write("tf", msg.t_ns, tf, log_time_ns=rx_ns)
+    rec.write("scene", msg.t_ns, st.scene.update(ps), log_time_ns=rx_ns)
 
 
 def _drain(inbox: queue.SimpleQueue[tuple[str, bytes, int]], rec: McapRecorder, keys: TeamKeys,
@@ -154,6 +186,8 @@ def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
     counts["messages"] += 1
     if isinstance(msg, AutopilotParams):
         st.params[msg.vehicle] = msg
+    if isinstance(msg, PlantTruth) and msg.vehicle_q and msg.t_ns >= st.next_scene_ns:
+        _write_scene(msg, rx_ns, rec, st)
     st.last_t = max(st.last_t, msg.t_ns)
 
 

@@ -136,6 +136,17 @@ def test_recording_is_readable_and_typed(sitl_run: tuple[int, str, Path]) -> Non
     assert names[f"{team}/vehicle/0/status"] == "qmhil.bus.AgentStatus"
     assert names[f"{team}/vehicle/2/arm/command"] == "qmhil.bus.ArmCommand"
     assert json.loads(r.scan.metadata["qmhil.bus.schemas"]["vehicle/setpoint"])["title"] == "qmhil.bus.VehicleSetpoint"
+    # Foxglove's 3D panel: frames of the object, each base and end-effector, and the team's scene
+    assert names["/tf"] == "foxglove.FrameTransform" and names["/scene"] == "foxglove.SceneUpdate"
+    frames, scene = set(), None
+    for m in Recording(out / "run.mcap").messages(["/tf", "/scene"]):
+        if m.topic == "/tf":
+            frames.add(m.decoded()["child_frame_id"])
+        else:
+            scene = m.decoded()
+    assert {"object"} | {f"qm{i}/{f}" for i in range(3) for f in ("base", "ee")} <= frames
+    assert scene is not None and {e["id"] for e in scene["entities"]} >= {"object", "qm0", "qm1", "qm2"}
+    assert all(len(e["cylinders"]) >= 6 for e in scene["entities"] if e["id"].startswith("qm"))  # rotors, links
 
 
 def test_tracking_close_to_inprocess(sitl_run: tuple[int, str, Path], inprocess_summary: dict[str, Any]) -> None:
