@@ -9,6 +9,13 @@
 * ``team_snapshots.png``: top-down strip (east right, north up) of object, bases, end-effectors and the
   world's blocks at six times (the paper's Fig. 4/5 top panels).
 
+A SITL recording (``qmhil sitl``: metadata ``qmhil.runner = "sitl"``, topics under ``/qmhil/<team>/``) gives
+the same figures from :func:`qmhil.sitl.summary.read_recording`'s series, on scenario time (0 at the plant's
+release; the pre-roll is left out): the object and contacts from ``plant/truth``, the reference, the agents'
+``vehicle/<i>/status`` (desired/estimated force, attitude and thrust setpoints), the attitude the autopilot
+reported (``vehicle/<i>/mavlink/rx/ATTITUDE_QUATERNION``) beside the plant's, the supervisor's solve times and
+``/tf``. A figure the recording has no data for is skipped with a note on stderr.
+
 Every series is decimated as it is read (at most :data:`MAX_POINTS` points kept, evenly strided), so memory
 stays bounded for long recordings.
 """
@@ -16,6 +23,7 @@ stays bounded for long recordings.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -66,7 +74,8 @@ def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
-    d = _collect(path)
+    sitl = Recording(path).metadata().get("qmhil", {}).get("runner") == "sitl"
+    d = _collect_sitl(path) if sitl else _collect(path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -75,6 +84,8 @@ def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
                      ("loop_timing", _fig_timing), ("team_snapshots", _fig_snapshots)):
         fig = fn(d)
         if fig is None:
+            if sitl:
+                print(f"qmhil log plot: {name}.png skipped (no data for it in this recording)", file=sys.stderr)
             continue
         p = out / f"{name}.png"
         fig.savefig(p, dpi=110)
@@ -83,6 +94,8 @@ def plot(path: str | Path, out_dir: str | Path) -> list[Path]:
         plt.close(fig)
         written.append(p)
     if not written:
+        if sitl:
+            raise LogError("nothing to plot (no samples after the plant's release in this SITL recording)")
         raise LogError("nothing to plot (no qmhil run topics in this recording)")
     return written
 
@@ -104,11 +117,13 @@ class _Data:
         self.ref = Series()
         self.f_true: dict[int, Series] = {}
         self.status: dict[int, Series] = {}  # f_d, f_hat, f_lpf, rpy_d, thrust
+        self.telemetry: dict[int, Series] = {}  # rpy the autopilot reported (SITL: ATTITUDE_QUATERNION)
         self.truth: Series = Series()  # per vehicle rpy and margins
         self.margin_min = Series()
         self.solve_us: list[float] = []
         self.frames = Series(max_points=400)
         self._frame_t: int | None = None
+        self._frame_pub = 0
         self._frame: dict[str, list[float]] = {}
 
     def flush_frame(self) -> None:
@@ -160,12 +175,82 @@ def _collect(path: str | Path) -> _Data:
             solve.add(t, m.decoded()["solve_us"])
     d.flush_frame()
     d.solve_us = [x for x in solve.v if x is not None]
-    sc = scenario_of(rec.scan.metadata)
+    _scenario_into(d, rec.scan.metadata, path)
+    return d
+
+
+def _collect_sitl(path: str | Path) -> _Data:
+    """:class:`_Data` from a SITL recording: :func:`qmhil.sitl.summary.read_recording`'s messages, plus
+    ``/tf`` and the received ATTITUDE_QUATERNION of each vehicle from the same pass."""
+    from qmhil.sitl.summary import read_recording
+
+    d = _Data()
+    tf: list[tuple[int, int, str, list[float]]] = []  # (log time, publish time, child frame, translation)
+    att: dict[int, list[tuple[int, list[float]]]] = {}
+
+    def other(m: Any) -> None:
+        topic = m.topic
+        if topic == "/tf":
+            p = m.decoded()
+            tr = p["translation"]
+            tf.append((m.log_time_ns, m.publish_time_ns, p["child_frame_id"], [tr["x"], tr["y"], tr["z"]]))
+            return
+        parts = topic.strip("/").split("/")
+        if len(parts) == 7 and parts[0] == "qmhil" and parts[2] == "vehicle" and parts[3].isdigit() \
+                and parts[4:] == ["mavlink", "rx", "ATTITUDE_QUATERNION"]:
+            p = m.decoded()
+            if p.get("t_ns"):  # 0: received before the agent had the shared clock
+                att.setdefault(int(parts[3]), []).append((p["t_ns"], [p["q1"], p["q2"], p["q3"], p["q4"]]))
+
+    rec = read_recording(path, on_other=other)
+    run = [m for m in rec.truth if m["phase"] == "run"]
+    t0 = run[0]["t_ns"] - run[0]["t_run_ns"] if run else 0  # the release on the shared clock
+
+    def ts(t_ns: int) -> float | None:
+        return (t_ns - t0) * 1e-9 if run and t_ns >= t0 else None
+
+    for m in sorted(run, key=lambda m: m["t_ns"]):
+        t = m["t_run_ns"] * 1e-9
+        d.obj.add(t, m["object_p_W"])
+        for i, f in enumerate(m["contact_f_e_W"]):
+            d.f_true.setdefault(i, Series()).add(t, f)
+        row: list[Any] = []
+        for q in m.get("vehicle_q") or ():
+            row += [q[5], q[4], q[3]]  # configuration is [p; yaw, pitch, roll; θ]
+        row += [mg if en else None for mg, en in zip(m["contact_margin_N"], m["contact_engaged"], strict=True)]
+        d.truth.add(t, row)
+    for r in sorted(rec.reference, key=lambda m: m["t_ns"]):
+        if (t := ts(r["t_ns"])) is not None:
+            d.ref.add(t, r["p_W"])
+    for i, msgs in sorted(rec.status.items()):
+        for p in msgs:
+            if (t := ts(p["t_ns"])) is not None:
+                d.status.setdefault(i, Series()).add(
+                    t, [*p["f_d_W"], *p["f_hat_W"], *p["f_lpf_W"], *_rpy_of_quat(p["q_d_WB"]), p["thrust_norm"]])
+    for i, samples in sorted(att.items()):
+        for t_ns, q in sorted(samples, key=lambda x: x[0]):
+            if (t := ts(t_ns)) is not None:
+                d.telemetry.setdefault(i, Series()).add(t, _rpy_of_quat(q))
+    d.solve_us = [a["solve_us"] for a in rec.allocation
+                  if ts(a["t_ns"]) is not None and a.get("solve_us") is not None]
+    for log_ns, pub_ns, child, xyz in tf:  # the recorder writes one transform per frame, a batch per log time
+        if log_ns != d._frame_t:
+            if d._frame_t is not None and d._frame and (t := ts(d._frame_pub)) is not None:
+                d.frames.add(t, d._frame)
+            d._frame_t, d._frame, d._frame_pub = log_ns, {}, pub_ns
+        d._frame[child] = xyz
+    if d._frame_t is not None and d._frame and (t := ts(d._frame_pub)) is not None:
+        d.frames.add(t, d._frame)
+    _scenario_into(d, Recording(path).metadata(), path)
+    return d
+
+
+def _scenario_into(d: _Data, metadata: dict[str, dict[str, str]], path: str | Path) -> None:
+    sc = scenario_of(metadata)
     d.names = [v.get("name", f"qm{i}") for i, v in enumerate(sc.get("vehicles", ()))]
     d.blocks = [(b["center_W_m"], b["half_extents_m"]) for b in sc.get("environment", {}).get("blocks", ())
                 if "center_W_m" in b and "half_extents_m" in b]
     d.title = f"{sc.get('name', Path(path).stem)} (seed {sc.get('random_seed', '?')})"
-    return d
 
 
 def _rpy_of_quat(q: Sequence[float | None]) -> list[float]:
@@ -291,6 +376,11 @@ def _fig_attitude(d: _Data) -> Any:
                 ax.plot(ts, np.degrees(_wrap_near(v[:, 9 + k], ref)), "--", color="tab:red", label="setpoint")
             if ref is not None:
                 ax.plot(tt, np.degrees(_wrap_near(tv[:, 3 * i + k], ref)), color="k", lw=0.9, label="true")
+            tel = d.telemetry.get(i)
+            if tel is not None and len(tel):
+                tm, vm = tel.array()
+                ax.plot(tm, np.degrees(_wrap_near(vm[:, k], ref)), color="tab:cyan", lw=0.8,
+                        label="autopilot telemetry")
             ax.grid(alpha=0.3)
             if i == 0:
                 ax.set_title(f"{label} [deg]")
@@ -305,7 +395,8 @@ def _fig_attitude(d: _Data) -> Any:
     axs[0, 0].legend(loc="best", fontsize=7)
     for ax in axs[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle(f"{d.title}: attitude and thrust setpoints vs truth")
+    tel_note = " and autopilot telemetry" if d.telemetry else ""
+    fig.suptitle(f"{d.title}: attitude and thrust setpoints vs truth{tel_note}")
     fig.tight_layout()
     return fig
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import bisect
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,9 +70,10 @@ class SitlRecording:
     """The writer finished the file (summary and footer); False for a killed recorder's file."""
 
 
-def read_recording(path: str | Path) -> SitlRecording:
+def read_recording(path: str | Path, on_other: Callable[[Any], None] | None = None) -> SitlRecording:
     """Read a SITL recording (:class:`qmhil.recording.NotMcapError` if it is not MCAP; a file whose writer
-    was killed yields the messages of its complete chunks)."""
+    was killed yields the messages of its complete chunks). ``on_other``, if given, is called with every
+    message this reader does not keep (e.g. ``/tf``, the MAVLink channels), in file order, in the same pass."""
     rec = SitlRecording()
     r = Recording(path)
     for m in r.messages():
@@ -80,6 +82,8 @@ def read_recording(path: str | Path) -> SitlRecording:
         rec.topics.add(topic)
         parts = topic.strip("/").split("/")
         if len(parts) < 4 or parts[0] != "qmhil":
+            if on_other is not None:
+                on_other(m)
             continue
         rest = parts[2:]
         if rest == ["plant", "truth"]:
@@ -92,6 +96,8 @@ def read_recording(path: str | Path) -> SitlRecording:
         elif len(rest) == 3 and rest[0] == "vehicle" and rest[2] == "status" and rest[1].isdigit():
             rec.status.setdefault(int(rest[1]), []).append(msg := json.loads(data))
         else:
+            if on_other is not None:
+                on_other(m)
             continue
         rec.rx_ns[id(msg)] = m.log_time_ns
     rec.closed_cleanly = r.scan.closed_cleanly

@@ -253,3 +253,18 @@ def test_recording_times_and_autopilot_readback(sitl_run: tuple[int, str, Path])
         assert f"{i}.missing" not in readback
     params = [m.decoded() for m in r.messages(["/qmhil/transport/vehicle/0/params"])]
     assert params and params[-1]["params"]["COM_OF_LOSS_T"] == pytest.approx(sc.autopilot.com_of_loss_t_s)
+
+
+def test_log_plot_draws_a_sitl_recording(sitl_run: tuple[int, str, Path], tmp_path: Path) -> None:
+    _, _, out = sitl_run
+    figs = tmp_path / "figures"
+    proc = subprocess.run([sys.executable, "-m", "qmhil.cli", "log", "plot", str(out / "run.mcap"), "--out", str(figs)],
+                          capture_output=True, env=child_env(), check=False)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr.decode(errors="replace")[-2000:]
+    names = ("object_position", "contact_forces", "friction_margins", "attitude_thrust", "loop_timing",
+             "team_snapshots")  # fmt: skip
+    listed = proc.stdout.decode().split()
+    for name in names:
+        p = figs / f"{name}.png"
+        assert str(p) in listed, (name, listed)
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000, name
