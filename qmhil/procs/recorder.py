@@ -109,8 +109,8 @@ def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None, du
 
 
 class _State:
-    def __init__(self, sc: Scenario) -> None:
-        self.sc = sc
+    def __init__(self, sc: Scenario | None = None) -> None:
+        self.sc = sc  # None: no Foxglove scene (nothing to build the vehicles' kinematics from)
         self.last_t = 0
         self.registered: set[str] = set()
         self.params: dict[int, AutopilotParams] = {}
@@ -121,6 +121,7 @@ class _State:
 def _write_scene(msg: PlantTruth, rx_ns: int, rec: McapRecorder, st: _State) -> None:
     """``/tf`` and ``/scene`` (Foxglove's schemas) from the plant's truth, at most :data:`SCENE_HZ`, as in
     process: the object, every base, rotor, arm link and end-effector, the ground and the blocks."""
+    assert st.sc is not None
     if st.scene is None:
         from qmhil.plant import Plant  # the vehicles' Pinocchio models for the arm kinematics
 
@@ -186,7 +187,7 @@ def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
     counts["messages"] += 1
     if isinstance(msg, AutopilotParams):
         st.params[msg.vehicle] = msg
-    if isinstance(msg, PlantTruth) and msg.vehicle_q and msg.t_ns >= st.next_scene_ns:
+    if isinstance(msg, PlantTruth) and msg.vehicle_q and st.sc is not None and msg.t_ns >= st.next_scene_ns:
         _write_scene(msg, rx_ns, rec, st)
     st.last_t = max(st.last_t, msg.t_ns)
 
