@@ -58,6 +58,8 @@ def stop_on_signals(restore: bool = False) -> Iterator[threading.Event]:
 
     def handler(signum: int, frame: FrameType | None) -> None:
         stop.set()
+        if _orphaned():
+            _arm_orphan_alarm()
 
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     if not follow_parent():
@@ -68,10 +70,7 @@ def stop_on_signals(restore: bool = False) -> Iterator[threading.Event]:
         for s, h in old.items():
             signal.signal(s, h if restore else signal.SIG_IGN)
         if _orphaned():
-            # Nobody is left to escalate if the wind-down hangs (e.g. a bus session closing with its router
-            # gone): the kernel ends the process after a grace period (SIGALRM's default action).
-            signal.signal(signal.SIGALRM, signal.SIG_DFL)
-            signal.alarm(_ORPHAN_GRACE_S)
+            _arm_orphan_alarm()
 
 
 def follow_parent() -> bool:
@@ -87,6 +86,15 @@ def follow_parent() -> bool:
     except (OSError, AttributeError):
         return True
     return str(os.getppid()) == want  # checked after the request: no window where the death goes unseen
+
+
+def _arm_orphan_alarm() -> None:
+    """Nobody is left to escalate if an orphan's wind-down hangs (e.g. a bus session closing with its router
+    gone): the kernel ends the process :data:`_ORPHAN_GRACE_S` after the first stop request (SIGALRM's
+    default action); a timer already running is kept."""
+    remaining = signal.alarm(0)
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.alarm(remaining or _ORPHAN_GRACE_S)
 
 
 def _orphaned() -> bool:

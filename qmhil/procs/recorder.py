@@ -101,9 +101,12 @@ def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None, du
             log("recorder", f"recording {keys.all()} to {path}")
             while not stop.is_set():
                 _drain(inbox, rec, keys, counts, st, 0.1)
-        _drain(inbox, rec, keys, counts, st, 0.0)  # what arrived before the close
-        if st.params:
-            rec.add_metadata("autopilot.readback", readback_metadata(st.params))
+            _drain(inbox, rec, keys, counts, st, 0.0)  # what arrived before the stop
+            if st.params:
+                rec.add_metadata("autopilot.readback", readback_metadata(st.params))
+            # finish the file before closing the bus session: that close can stall when the router is
+            # already gone (a team stopping all at once), and the recording must not depend on it
+            rec.close()
     emit_stats("recorder", 0, {"path": str(path), **counts, "params_vehicles": sorted(st.params)})
     return 0
 
