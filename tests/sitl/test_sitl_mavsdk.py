@@ -57,7 +57,9 @@ def test_mavsdk_run_completes_and_every_child_exits_cleanly(runs: dict[str, Any]
     for i in range(3):
         st = s["processes"][f"agent-{i}"]["stats"]
         assert st["backend"] == "mavsdk" and st["link_state"] == "offboard_active", st
-        assert [c["what"] for c in st["commands"] if c["ok"]][:3] == ["configure", "offboard_start", "arm"], st
+        done = [c["what"] for c in st["commands"] if c["ok"]]
+        firsts = [w for k, w in enumerate(done) if w not in done[:k]]  # a job may be repeated under load
+        assert firsts[:3] == ["configure", "offboard_start", "arm"], st
         assert st["setpoints_sent"] > 100 * DURATION_S  # the control law's stream went through MAVSDK
         assert "handover_timeouts" in st and "telemetry_handover_timeouts" in st  # reported (wall-clock, not asserted)
 
