@@ -85,7 +85,21 @@ def follow_parent() -> bool:
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
         return True
-    return str(os.getppid()) == want  # checked after the request: no window where the death goes unseen
+    if str(os.getppid()) != want:  # checked after the request: no window where the death goes unseen
+        return False
+    threading.Thread(target=_watch_parent, args=(want,), name="qmhil-parent-watch", daemon=True).start()
+    return True
+
+
+def _watch_parent(want: str) -> None:
+    """Belt and braces for :func:`follow_parent`: once the orchestrator is gone, ask this process to stop
+    (SIGTERM) and, if it is still here :data:`_ORPHAN_GRACE_S` later (a main thread stuck in a native call
+    never runs its Python signal handler), end it."""
+    while str(os.getppid()) == want:
+        time.sleep(0.5)
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(_ORPHAN_GRACE_S + 2)
+    os._exit(0)
 
 
 def _arm_orphan_alarm() -> None:
