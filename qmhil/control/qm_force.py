@@ -193,6 +193,7 @@ class QMForceController:
         B = d.B
         B_th = B[:, 3:]
         d_int = d.p_e_W - d.p_L_W
+        d_int_dot = B @ d.rdot  # d/dt (p_e − p_L)
         if g.centroid_feedback_unactuated:
             # Directions the arm cannot actuate (for a 2-DOF planar arm: normal to its plane) — ours.
             # There the end-effector moves relative to the centroid only through the base attitude, and
@@ -203,7 +204,7 @@ class QMForceController:
             # where the posture sub-task ζ(r) holds it; the admittance and the force loop are unchanged.
             P_u = self._unactuated_projector(B_th)
             e_p = e_p - P_u @ (d_int - st.d_nom_W)
-            e_p_dot = e_p_dot - P_u @ (B @ d.rdot)
+            e_p_dot = e_p_dot - P_u @ d_int_dot
         # manipulability-adaptive split (20)
         sigma = min(max(d.sigma, 0.0), self.sigma_max)
         omega_c = g.omega_c_min_rad_s + (g.omega_c_max_rad_s - g.omega_c_min_rad_s) * (1.0 - sigma / self.sigma_max)
@@ -211,7 +212,7 @@ class QMForceController:
         # ζ(r) (ours): hold the internal displacement p_e − p_L (a function of r only) at its nominal
         # value in the world: keeps the arm's posture, away from singularity, and the base at its
         # standoff from the object, whichever way the attitude loop has tilted the base.
-        zeta = g.posture_stiffness * (st.d_nom_W - d_int) - g.posture_damping * (B @ d.rdot)
+        zeta = g.posture_stiffness * (st.d_nom_W - d_int) - g.posture_damping * d_int_dot
         fb = -g.beta_per_s * e_p_dot - g.position_gain_per_s2 * e_p
         tau_L_d = d.g_L + m_L * (lpf + fb - zeta) - f_hat_W
         # attitude + thrust from τ_L^d

@@ -43,7 +43,7 @@ STATS_PREFIX = "QMHIL_STATS "
 PARENT_ENV = "QMHIL_SITL_PARENT_PID"
 """Set by ``qmhil sitl`` in its children's environment: the orchestrator's pid (see :func:`follow_parent`)."""
 _PR_SET_PDEATHSIG = 1
-_ORPHAN_GRACE_S = 10
+_ORPHAN_GRACE_S = 12
 
 
 @contextmanager
@@ -58,8 +58,6 @@ def stop_on_signals(restore: bool = False) -> Iterator[threading.Event]:
 
     def handler(signum: int, frame: FrameType | None) -> None:
         stop.set()
-        if _orphaned():
-            _arm_orphan_alarm()
 
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     if not follow_parent():
@@ -69,8 +67,6 @@ def stop_on_signals(restore: bool = False) -> Iterator[threading.Event]:
     finally:
         for s, h in old.items():
             signal.signal(s, h if restore else signal.SIG_IGN)
-        if _orphaned():
-            _arm_orphan_alarm()
 
 
 def follow_parent() -> bool:
@@ -98,22 +94,8 @@ def _watch_parent(want: str) -> None:
     while str(os.getppid()) == want:
         time.sleep(0.5)
     os.kill(os.getpid(), signal.SIGTERM)
-    time.sleep(_ORPHAN_GRACE_S + 2)
+    time.sleep(_ORPHAN_GRACE_S)
     os._exit(0)
-
-
-def _arm_orphan_alarm() -> None:
-    """Nobody is left to escalate if an orphan's wind-down hangs (e.g. a bus session closing with its router
-    gone): the kernel ends the process :data:`_ORPHAN_GRACE_S` after the first stop request (SIGALRM's
-    default action); a timer already running is kept."""
-    remaining = signal.alarm(0)
-    signal.signal(signal.SIGALRM, signal.SIG_DFL)
-    signal.alarm(remaining or _ORPHAN_GRACE_S)
-
-
-def _orphaned() -> bool:
-    want = os.environ.get(PARENT_ENV)
-    return bool(want) and str(os.getppid()) != want
 
 
 def bus_config(sc: Scenario, mode: Mode | None = None, endpoint: str | None = None) -> BusConfig:
