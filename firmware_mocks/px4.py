@@ -305,6 +305,11 @@ class Px4MockConfig:
     position (1e-7 deg lat/lon ≈ 1.1 cm) and velocity (1 cm/s) are quantised, so the mock propagates its
     estimate with the specific force of HIL_SENSOR and the attitude, and pulls it toward the quantised
     fixes with this time constant (complementary filter). 0 = use the fixes as they are."""
+    bench_rate_integrator: tuple[float, float, float] | None = None
+    """Test bench only (PX4 has no such setting): the rate integrator (rad/s², body FRD) the flight core
+    starts with at every arming, as if the vehicle had been flying trimmed. qmhil's runs (in process and
+    SITL alike) start the team in a trimmed hover with its grasps preloaded; this is that hover's trim.
+    None: arm with a zero integrator, as PX4 does."""
 
 
 # ------------------------------------------------------------------------------------------ setpoints
@@ -332,6 +337,9 @@ class Px4Mock:
     def __init__(self, config: Px4MockConfig | None = None) -> None:
         self.config = config or Px4MockConfig()
         cfg = self.config
+        trim = cfg.bench_rate_integrator
+        if trim is not None and (len(trim) != 3 or not all(math.isfinite(x) for x in trim)):
+            raise ValueError(f"bench_rate_integrator: three finite numbers expected, got {trim!r}")
         geom = cfg.controller.geometry
         defaults: dict[str, float | int] = {
             "MAV_SYS_ID": cfg.sysid,
@@ -872,7 +880,9 @@ class Px4Mock:
         self.armed = True
         self._armed_at_ns = now_ns
         self._was_airborne = False
-        self._ctrl_state = ControllerState()
+        trim = self.config.bench_rate_integrator
+        self._ctrl_state = ControllerState() if trim is None else \
+            ControllerState(attitude=AttitudeState(integrator=np.asarray(trim, dtype=float).copy()))
         self._landed = True
         self._landed_since_ns = now_ns
         if self._estimate is not None:

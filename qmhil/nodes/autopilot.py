@@ -13,7 +13,7 @@ from firmware_mocks.core.mixer import quad_x
 from qmhil.config import Scenario
 from qmhil.model.qm import BASE_JOINT, build_qm_model, decompose
 
-__all__ = ["autopilot_params", "hover_trim_torque_B"]
+__all__ = ["autopilot_params", "hover_trim_integrator", "hover_trim_torque_B"]
 
 
 def autopilot_params(sc: Scenario, index: int) -> ControllerParams:
@@ -64,3 +64,12 @@ def hover_trim_torque_B(qm: Any, q: np.ndarray, f_e_W: np.ndarray) -> np.ndarray
         S[:, k] = data.v[BASE_JOINT].angular
     # the thrust acts at the base origin, so only the rotational rows need a body torque
     return np.linalg.solve(S.T, tau[3:6])
+
+
+def hover_trim_integrator(params: ControllerParams, qm: Any, q: np.ndarray, f_e_W: np.ndarray
+                          ) -> tuple[float, float, float]:
+    """The rate integrator (rad/s², body FRD) of a flight core with ``params`` holding the trimmed hover
+    of :func:`hover_trim_torque_B`: what the mock's ``bench_rate_integrator`` starts a run with."""
+    tau = hover_trim_torque_B(qm, q, f_e_W)
+    integ = np.linalg.solve(np.asarray(params.attitude.inertia, dtype=float), tau)
+    return (float(integ[0]), float(integ[1]), float(integ[2]))

@@ -27,10 +27,11 @@ its initial state (its t = 0 sensor sample repeated to the autopilots, no physic
 run their whole sequence against the mocks — the agent streams the setpoint of its t = 0 inputs (computed from
 a fresh initial state that it then discards) — and once every link reports OFFBOARD_ACTIVE (armed, in OFFBOARD,
 both confirmed by heartbeats) the team is released at the next instant where every node's schedule lines up.
-At the release each mock's flight core is restarted with the trimmed-hover integrator
-(:meth:`~firmware_mocks.px4.Px4Mock.preset_rate_integrator`, a test-bench initial condition, like the preload)
-and each agent starts from its initial state on its link's telemetry. A link that does not engage within
-:data:`MAX_PREROLL_S` of link time fails the run (``RuntimeError`` naming the vehicle, link state and error).
+Each mock arms with the trimmed-hover rate integrator (``bench_rate_integrator`` of its configuration, a
+test-bench initial condition like the preload; the SITL mocks arm with the same) and, at the release, its
+flight core is restarted with it (:meth:`~firmware_mocks.px4.Px4Mock.preset_rate_integrator`: what the held
+pre-roll integrated is discarded); each agent starts from its initial state on its link's telemetry. A link
+that does not engage within :data:`MAX_PREROLL_S` of link time fails the run (``RuntimeError`` naming the vehicle, link state and error).
 
 Clocks (integer ns, nothing reads the wall clock except the real-time-factor measurement): scenario time ``t``
 counts from the release and stamps every recorded topic; the MAVLink and HIL wires run on the link clock,
@@ -57,7 +58,7 @@ from qmhil.link.codec import MavCodec, mavlink
 from qmhil.link.mavlink_link import AgentLink, LinkState
 from qmhil.link.pipe import LoopbackLink
 from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
-from qmhil.nodes.autopilot import hover_trim_torque_B
+from qmhil.nodes.autopilot import autopilot_params, hover_trim_integrator
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic, VehicleCommand
 from qmhil.plant import Plant, PlantState, VehicleSensors, state_is_sane
 from qmhil.procs.common import ParamReadback
@@ -137,9 +138,11 @@ class VehicleWires:
         }  # fmt: skip
 
 
-def vehicle_wires(sc: Scenario, i: int) -> VehicleWires:
+def vehicle_wires(sc: Scenario, i: int, bench_rate_integrator: tuple[float, float, float] | None = None
+                  ) -> VehicleWires:
     """Agent link, mock autopilot (the SITL mock's configuration, no GCS link) and pipes of vehicle ``i``."""
-    mock = Px4Mock(dataclasses.replace(mock_config(sc, i), endpoints=("api",)))
+    mock = Px4Mock(dataclasses.replace(mock_config(sc, i, bench_rate_integrator=bench_rate_integrator),
+                                       endpoints=("api",)))
     link = agent_link(i, AGENT_TELEMETRY_HZ)
     return VehicleWires(i, link, mock, LoopbackLink(link, mock, endpoint="api"), MavCodec(i + 1, _SIM_COMPID),
                         StreamFramer(MavCodec(i + 1, _SIM_COMPID)))
@@ -177,16 +180,20 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     }
     metrics = MetricsAccumulator(n)
     topics = RunTopics(plant, sink, metrics)
-    wires = [vehicle_wires(sc, i) for i in range(n)]
+    # each mock arms with its trimmed hover's rate integrator (the SITL mocks too: a test-bench condition)
+    wires = [vehicle_wires(sc, i, hover_trim_integrator(autopilot_params(sc, i), plant.vehicles[i].qm,
+                                                        ps.vehicles[i].q, ps.contacts[i].f_e_W))
+             for i in range(n)]
     for i, w in enumerate(wires):
         w.link.tap = topics.mavlink_tap(i)  # every MAVLink message both ways, recorded (with a sink)
     wall_pre0 = time.perf_counter()
     preroll_ns, readback = _preroll(wires, agents, sensors, cmds, dt_ns, periods)
     preroll_wall = time.perf_counter() - wall_pre0
     topics.link_offset_ns = preroll_ns
-    for i, w in enumerate(wires):  # the run starts from a trimmed hover: each rate integrator holds its arm's moment
-        tau_trim = hover_trim_torque_B(plant.vehicles[i].qm, ps.vehicles[i].q, ps.contacts[i].f_e_W)
-        w.mock.preset_rate_integrator(np.linalg.solve(w.mock.config.controller.attitude.inertia, tau_trim))
+    for w in wires:  # released from the trimmed hover: what the held pre-roll integrated is discarded
+        trim = w.mock.config.bench_rate_integrator
+        assert trim is not None
+        w.mock.preset_rate_integrator(np.asarray(trim))
 
     ag_states: list[AgentState | None] = [None] * n
     outs: list[AgentOutput | None] = [None] * n

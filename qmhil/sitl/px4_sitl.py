@@ -22,7 +22,7 @@ from typing import Any
 
 from firmware_mocks.px4 import Px4Mock, Px4MockConfig
 from qmhil.config import ConfigError, Scenario, load_scenario
-from qmhil.nodes.autopilot import autopilot_params
+from qmhil.nodes.autopilot import autopilot_params, hover_trim_integrator
 from qmhil.procs.common import emit_stats, log, stop_on_signals
 
 __all__ = ["cli", "main", "mock_config"]
@@ -30,8 +30,10 @@ __all__ = ["cli", "main", "mock_config"]
 _GCS_LOCAL_BASE = 18570
 
 
-def mock_config(sc: Scenario, instance: int) -> Px4MockConfig:
-    """The mock for vehicle ``instance``: gains and geometry from the scenario, failsafe parameters set."""
+def mock_config(sc: Scenario, instance: int, *,
+                bench_rate_integrator: tuple[float, float, float] | None = None) -> Px4MockConfig:
+    """The mock for vehicle ``instance``: gains and geometry from the scenario, failsafe parameters set;
+    ``bench_rate_integrator`` as :class:`~firmware_mocks.px4.Px4MockConfig`'s (see :func:`bench_trim`)."""
     v = sc.vehicles[instance]
     mass = v.base_mass_kg + sum(link.mass_kg for link in v.links)
     params: dict[str, float | int] = {
@@ -40,7 +42,19 @@ def mock_config(sc: Scenario, instance: int) -> Px4MockConfig:
     }
     return Px4MockConfig(sysid=instance + 1, compid=1, controller=autopilot_params(sc, instance),
                          control_rate_hz=sc.rates.autopilot_hz, mass_kg=mass, params=params,
-                         endpoints=("api", "gcs"))  # fmt: skip
+                         endpoints=("api", "gcs"), bench_rate_integrator=bench_rate_integrator)  # fmt: skip
+
+
+def bench_trim(sc: Scenario, instance: int) -> tuple[float, float, float]:
+    """The rate integrator of vehicle ``instance``'s trimmed hover at the scenario's initial condition (the
+    team grasping the object at rest, preloaded), which the runs start from in process and in SITL."""
+    from qmhil.plant import Plant
+    from qmhil.procs.plant import initial_plant_state
+
+    plant = Plant(sc)
+    ps = initial_plant_state(sc, plant)
+    return hover_trim_integrator(autopilot_params(sc, instance), plant.vehicles[instance].qm,
+                                 ps.vehicles[instance].q, ps.contacts[instance].f_e_W)
 
 
 def main(scenario: Scenario, instance: int, *, gcs: bool = False) -> int:
@@ -51,7 +65,7 @@ def main(scenario: Scenario, instance: int, *, gcs: bool = False) -> int:
         raise ConfigError(f"--instance {instance}: the scenario has {len(sc.vehicles)} vehicles")
     net = sc.network
     name = f"px4-mock {instance}"
-    mock = Px4Mock(mock_config(sc, instance))
+    mock = Px4Mock(mock_config(sc, instance, bench_rate_integrator=bench_trim(sc, instance)))
     api = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     api.bind((net.host, net.mavlink_autopilot_port_base + instance))
     api.setblocking(False)

@@ -133,3 +133,44 @@ def test_position_estimate_smooths_the_hil_quantisation_without_lag() -> None:
     assert np.all(rms(fused)[:2] < 0.5 * rms(raw)[:2])  # horizontal position
     assert np.all(rms(fused)[3:5] < 0.5 * rms(raw)[3:5])  # horizontal velocity
     assert np.all(np.abs(fused.mean(axis=0)) < 2e-3)  # no lag bias on an accelerating track
+
+
+def _first_controls_after_arming(trim: tuple[float, float, float] | None) -> list[float]:
+    """Actuator controls of the first lockstep step after arming in OFFBOARD, level and still, level setpoint."""
+    body = RigidBodyQuad(mass_kg=2.0)
+    mock = Px4Mock(Px4MockConfig(mass_kg=2.0, controller=ControllerParams(geometry=body.geometry),
+                                 bench_rate_integrator=trim))
+    sim, agent = MavCodec(1, 51), MavPeer(1, 191)
+    hover = mock.params.get_float("MPC_THR_HOVER")
+    controls: list[float] = []
+    for k in range(1, 400):
+        t = k * DT_NS
+        for msg in body.hil_messages(sim.mav, t):  # the body is never stepped: held still, as on a bench
+            mock.receive_sim(sim.encode(msg, t))
+        if k % 5 == 0:
+            mock.receive(agent.attitude_target((1, 0, 0, 0), hover, 7, now_ns=t), t)
+        if k == 300:
+            mock.receive(agent.command_long(1, 1, M.MAV_CMD_DO_SET_MODE, 1, Px4MainMode.OFFBOARD), t)
+            mock.receive(agent.command_long(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 1), t)
+        for ep, d in mock.outbox():
+            if ep == "sim" and mock.armed and not controls:
+                for a in sim.decode_datagram(d):
+                    if max(a.controls[:4]) > 0.0:  # the first control step after the arming
+                        controls = list(a.controls[:4])
+            elif ep != "sim":
+                agent.feed([d])
+    assert mock.armed and controls
+    return controls
+
+
+def test_bench_rate_integrator_arms_trimmed() -> None:
+    # the test bench's trimmed hover: the flight core arms with its rate integrator holding a pitch moment
+    plain = _first_controls_after_arming(None)
+    up = _first_controls_after_arming((0.0, 8.0, 0.0))
+    down = _first_controls_after_arming((0.0, -8.0, 0.0))
+    assert max(plain) - min(plain) < 1e-6  # level and still, zero integrator: every rotor alike
+    d_up = np.subtract(up, plain)
+    d_down = np.subtract(down, plain)
+    assert np.max(np.abs(d_up)) > 0.02  # the trim moves the rotors apart...
+    assert np.all(np.sign(d_up) == -np.sign(d_down))  # ...as a moment: opposite trims, opposite split
+    assert np.all(d_up[[0, 2]] * d_up[[1, 3]] < 0)  # front pair against back pair (PX4 quad-x order)
