@@ -31,7 +31,8 @@ Each mock arms with the trimmed-hover rate integrator (``bench_rate_integrator``
 test-bench initial condition like the preload; the SITL mocks arm with the same) and, at the release, its
 flight core is restarted with it (:meth:`~firmware_mocks.px4.Px4Mock.preset_rate_integrator`: what the held
 pre-roll integrated is discarded); each agent starts from its initial state on its link's telemetry. A link
-that does not engage within :data:`MAX_PREROLL_S` of link time fails the run (``RuntimeError`` naming the vehicle, link state and error).
+that does not engage within :data:`MAX_PREROLL_S` of link time fails the run (``RuntimeError`` naming the
+vehicle, link state and error).
 
 Clocks (integer ns, nothing reads the wall clock except the real-time-factor measurement): scenario time ``t``
 counts from the release and stamps every recorded topic; the MAVLink and HIL wires run on the link clock,
