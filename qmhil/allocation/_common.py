@@ -80,15 +80,20 @@ def check_params(
     return Params(int(n_contacts), float(mu), float(alpha_s), float(alpha_n), float(slip_margin), float(fn_min))
 
 
-def prepare(
+Inputs = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray | None]
+"""Shape-checked float64 inputs of one tick: wrench (6,), points (N, 3), normals (N, 3), CoM (3,), fn_max
+(N,) or None."""
+
+
+def check_inputs(
     params: Params,
     wrench_W: ArrayLike,
     contact_points_W: ArrayLike,
     normals_W: ArrayLike,
     com_W: ArrayLike,
     fn_max: ArrayLike | None,
-) -> Problem:
-    """Check shapes (``ValueError``), flag non-finite data (``valid=False``), build the wrench map."""
+) -> Inputs:
+    """Convert to float64 arrays and check shapes (``ValueError``); a scalar ``fn_max`` applies to all."""
     n = params.n_contacts
     w = np.asarray(wrench_W, dtype=np.float64)
     p = np.asarray(contact_points_W, dtype=np.float64)
@@ -113,7 +118,25 @@ def prepare(
             fmax = np.full(n, float(fmax))
         if fmax.shape != (n,):
             raise ValueError(f"fn_max must be None, a scalar or shape ({n},), got {fmax.shape}")
+    return w, p, nrm, c, fmax
 
+
+def prepare(
+    params: Params,
+    wrench_W: ArrayLike,
+    contact_points_W: ArrayLike,
+    normals_W: ArrayLike,
+    com_W: ArrayLike,
+    fn_max: ArrayLike | None,
+) -> Problem:
+    """Check shapes (``ValueError``), flag non-finite data (``valid=False``), build the wrench map."""
+    return prepare_checked(params, check_inputs(params, wrench_W, contact_points_W, normals_W, com_W, fn_max))
+
+
+def prepare_checked(params: Params, inputs: Inputs) -> Problem:
+    """:func:`prepare` for inputs that :func:`check_inputs` has already converted."""
+    n = params.n_contacts
+    w, p, nrm, c, fmax = inputs
     r = p - c
     norm_sq = (nrm * nrm).sum(axis=1)
     checksum = float(w.sum() + r.sum() + norm_sq.sum())
@@ -216,39 +239,6 @@ def finalize(
         status=status,
         violated=violated,
         friction_margin=margin,
-        iterations=int(iterations),
-    )
-
-
-def exact_result(params: Params, prob: Problem, x_scaled: FloatArray, iterations: int) -> AllocationResult:
-    """The result for local forces (3N,, scaled) that are already exactly inside every cone and bound
-    and meet the wrench to within ``WRENCH_TOL_SCALED`` (the allocators' certified fast path): no
-    projection and no repair, only the outputs. Falls back to :func:`finalize` if the wrench check fails."""
-    n = params.n_contacts
-    fs = prob.force_scale
-    x = x_scaled * fs
-    raw = prob.M @ x - prob.wrench
-    residual = math.sqrt(float(raw @ raw))
-    err = raw * (1.0 / fs)
-    err[3:6] *= 1.0 / prob.length_scale
-    if not float(np.abs(err).max()) <= WRENCH_TOL_SCALED:
-        return finalize(params, prob, x, "optimal", iterations)
-    X = x.reshape(n, 3)
-    forces = np.matmul(prob.frames, X[:, :, None]).reshape(n, 3)
-    f_n = X[:, 0].copy()
-    f_s = X[:, 1:3].copy()
-    shear = np.sqrt((f_s * f_s).sum(axis=1))
-    objective = float(params.alpha_n * (f_n @ f_n) + params.alpha_s * (shear @ shear))
-    return AllocationResult(
-        forces_W=forces,
-        f_n=f_n,
-        f_s=f_s,
-        feasible=True,
-        residual=residual,
-        objective=objective,
-        status="optimal",
-        violated=None,
-        friction_margin=params.mu * f_n - shear,
         iterations=int(iterations),
     )
 

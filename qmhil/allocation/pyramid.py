@@ -14,7 +14,9 @@ the answer is then made exact:
    projection onto its exact (truncated) cone, so every iterate is feasible; each Newton step is the KKT
    solve for the active set the multipliers imply. It is accepted only when the wrench is met and the
    duality gap certifies optimality; in the benchmark's slowly varying sequences it answers every tick
-   (``last_path`` / ``path_counts`` tell). Otherwise the steps below run.
+   (``last_path`` / ``path_counts`` tell). The whole tick (frames, scaling, Newton, certificate, result
+   fields) is one numba-compiled function, loaded when the allocator is built. Otherwise the steps below
+   run.
 1. *Polish* (:mod:`qmhil.allocation._exact`): with that active set (contacts on their cone, normal
    forces at a bound, unloaded contacts), Newton's method on the KKT system with the cone built into
    the parametrisation gives the exact SOCP optimum; every KKT condition of the full problem is then
@@ -49,15 +51,16 @@ from numpy.typing import ArrayLike
 
 from qmhil.allocation._common import (
     FloatArray,
+    Inputs,
     Params,
     Problem,
+    check_inputs,
     check_params,
     diagnose,
-    exact_result,
     finalize,
-    prepare,
+    prepare_checked,
 )
-from qmhil.allocation._dual import DualOut, DualSolver
+from qmhil.allocation._dual import ACCEPTED, NEEDS_FINALIZE, DualActive, fast_solve, kernel_array, load_kernel
 from qmhil.allocation._exact import ActiveSet, KKTPoint, solve_kkt
 from qmhil.allocation.result import AllocationResult
 
@@ -148,16 +151,17 @@ class PyramidAllocator:
         self._soft = _PyramidQP(self._params, self._k, self._settings, soft=True)
         weights = np.tile([self._params.alpha_n, self._params.alpha_s, self._params.alpha_s], n_contacts)
         self._p = 2.0 * weights / np.max(weights)
+        self._p_n = float(self._p[0])  # the normal and shear weights of the scaled objective
+        self._p_s = float(self._p[1])
         self._last_forces_W: FloatArray | None = None  # (N, 3) last answer, N
         self._warm: _Warm | None = None
-        self._warm_dual: DualOut | None = None  # the last answer came from the fast path (lazy _Warm)
+        self._warm_dual: DualActive | None = None  # the last answer came from the fast path (lazy _Warm)
         self._lam_W: FloatArray | None = None  # last wrench multipliers, unscaled (see _lam_scaled)
         self._layouts: dict[bytes, Any] = {}  # index maps of the polish, by contact states
-        self._dual = (
-            DualSolver(n_contacts, float(self._p[0]), float(self._p[1]), self._params.mu_eff)
-            if self._settings.fast_path
-            else None
-        )
+        self._no_limit = np.full(self._params.n_contacts, np.inf)  # fn_max for the fast path when None
+        self._no_lam = np.zeros(6)
+        if self._settings.fast_path:
+            load_kernel()  # compiled code from the disk cache, so the first tick does not wait for it
         self._last_path = "none"
         self._path_counts = {"fast": 0, "full": 0}
 
@@ -203,7 +207,15 @@ class PyramidAllocator:
         fn_max: ArrayLike | None = None,
     ) -> AllocationResult:
         params = self._params
-        prob = prepare(params, wrench_W, contact_points_W, normals_W, com_W, fn_max)
+        inputs = check_inputs(params, wrench_W, contact_points_W, normals_W, com_W, fn_max)
+        # 0. Fast path: Newton on the dual from the previous tick's multipliers (its active set).
+        if self._settings.fast_path:
+            fast = self._solve_dual(inputs)
+            if fast is not None:
+                self._last_path = "fast"
+                self._path_counts["fast"] += 1
+                return fast
+        prob = prepare_checked(params, inputs)
         self._last_path = "none"
         if not prob.valid:
             return finalize(params, prob, None, "invalid_input", 0)
@@ -213,13 +225,6 @@ class PyramidAllocator:
         if not prob.wrench.any() and params.fn_min == 0.0:
             return finalize(params, prob, np.zeros(3 * params.n_contacts), "optimal", 0)
         iterations = 0
-        # 0. Fast path: Newton on the dual from the previous tick's multipliers (its active set).
-        if self._dual is not None:
-            fast = self._solve_dual(prob)
-            if fast is not None:
-                self._last_path = "fast"
-                self._path_counts["fast"] += 1
-                return fast
         self._last_path = "full"
         self._path_counts["full"] += 1
         last_local = self._last_local(prob)
@@ -301,20 +306,53 @@ class PyramidAllocator:
 
     # --- internals ---------------------------------------------------------------------------------
 
-    def _solve_dual(self, prob: Problem) -> AllocationResult | None:
-        assert self._dual is not None
-        lam0 = self._lam_scaled(prob)
-        max_iter = self._settings.fast_cold_max_iter if lam0 is None else self._settings.fast_max_iter
-        out = self._dual.solve(prob.M_scaled, prob.wrench_scaled, prob.lo_scaled, prob.hi_scaled, lam0, max_iter)
-        if out is None:
-            return None
-        result = exact_result(self._params, prob, out.x, out.iterations)
-        if not result.feasible:
+    def _solve_dual(self, inputs: Inputs) -> AllocationResult | None:
+        """The fast path (:func:`qmhil.allocation._dual.fast_solve`); None when the full path must answer."""
+        params = self._params
+        settings = self._settings
+        w, p, nrm, c, fmax = inputs
+        lam = self._lam_W
+        code, iterations, residual, objective, forces, f_n, f_s, margin, lam_out, flags, x_local = fast_solve(
+            kernel_array(w),
+            kernel_array(p),
+            kernel_array(nrm),
+            kernel_array(c),
+            self._no_limit if fmax is None else kernel_array(fmax),
+            self._no_lam if lam is None else lam,
+            lam is not None,
+            params.mu,
+            params.mu_eff,
+            params.alpha_n,
+            params.alpha_s,
+            self._p_n,
+            self._p_s,
+            params.fn_min,
+            settings.fast_max_iter,
+            settings.fast_cold_max_iter,
+        )
+        if code == ACCEPTED:
+            result = AllocationResult(
+                forces_W=forces,
+                f_n=f_n,
+                f_s=f_s,
+                feasible=True,
+                residual=residual,
+                objective=objective,
+                status="optimal",
+                violated=None,
+                friction_margin=margin,
+                iterations=iterations,
+            )
+        elif code == NEEDS_FINALIZE:  # converged, but the unscaled wrench check wants the repair step
+            result = finalize(params, prepare_checked(params, inputs), x_local, "optimal", iterations)
+            if not result.feasible:
+                return None
+        else:
             return None
         self._last_forces_W = result.forces_W
         self._warm = None
-        self._warm_dual = out
-        self._remember_lam(prob, out.lam)
+        self._warm_dual = DualActive(flags)
+        self._lam_W = lam_out
         return result
 
     def _warm_start_state(self, prob: Problem) -> _Warm | None:
