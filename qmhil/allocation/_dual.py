@@ -36,7 +36,6 @@ compiled code is cached on disk (``cache=True``), so a process pays for the comp
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, types
@@ -54,7 +53,7 @@ __all__ = [
     "NOT_APPLICABLE",
     "NOT_CONVERGED",
     "WRENCH_TOL",
-    "DualActive",
+    "active_set",
     "fast_solve",
     "kernel_array",
     "load_kernel",
@@ -89,26 +88,22 @@ _GN, _G1, _G2, _GS, _YN_FREE, _T, _TC, _YN, _RATIO, _INSIDE = range(10)
 _N_ROWS = 10
 
 
-@dataclass(frozen=True)
-class DualActive:
-    """Which constraints a fast-path answer has active, (3, N) flags from :func:`fast_solve`: shear strictly
-    inside the cone, f_n at its lower bound, f_n at its upper bound (and not at the lower one)."""
+def active_set(flags: BoolArray, lo: FloatArray) -> ActiveSet:
+    """The active set of a fast-path answer in the polish's terms (for a fallback next tick).
 
-    flags: BoolArray
-
-    def active_set(self, lo: FloatArray) -> ActiveSet:
-        """The active set in the polish's terms (for a fallback next tick); ``lo`` the scaled lower bounds."""
-        inside, at_lower, at_upper = self.flags[0], self.flags[1], self.flags[2]
-        state = np.where(inside, INTERIOR, CONE)
-        state = np.where(inside & at_lower, LOWER, state)
-        state = np.where(inside & at_upper, UPPER, state)
-        state = np.where(~inside & at_lower, CONE_LOWER, state)
-        state = np.where(~inside & at_upper, CONE_UPPER, state)
-        state = np.where(at_lower & (lo <= 0.0), APEX, state).astype(np.int64)
-        cone = (state == CONE) | (state == CONE_LOWER) | (state == CONE_UPPER)
-        lower = (state == CONE_LOWER) | (state == LOWER)
-        upper = (state == CONE_UPPER) | (state == UPPER)
-        return ActiveSet(cone, lower, upper, state == APEX, state)
+    ``flags`` (3, N) from :func:`fast_solve`: shear strictly inside the cone, f_n at its lower bound, f_n
+    at its upper bound (and not at the lower one); ``lo`` (N,) the scaled lower bounds."""
+    inside, at_lower, at_upper = flags[0], flags[1], flags[2]
+    state = np.where(inside, INTERIOR, CONE)
+    state = np.where(inside & at_lower, LOWER, state)
+    state = np.where(inside & at_upper, UPPER, state)
+    state = np.where(~inside & at_lower, CONE_LOWER, state)
+    state = np.where(~inside & at_upper, CONE_UPPER, state)
+    state = np.where(at_lower & (lo <= 0.0), APEX, state).astype(np.int64)
+    cone = (state == CONE) | (state == CONE_LOWER) | (state == CONE_UPPER)
+    lower = (state == CONE_LOWER) | (state == LOWER)
+    upper = (state == CONE_UPPER) | (state == UPPER)
+    return ActiveSet(cone, lower, upper, state == APEX, state)
 
 
 def load_kernel() -> None:
@@ -159,7 +154,7 @@ def fast_solve(
 
     ``code`` is one of ``ACCEPTED`` … ``NOT_APPLICABLE``. With ``ACCEPTED`` the rest are the result's
     fields (forces N, objective N²), ``lam_out`` (6,) the multipliers to pass next tick and ``flags``
-    (3, N) the active constraints (see :class:`DualActive`). With ``NEEDS_FINALIZE``, ``x_local`` (3N,)
+    (3, N) the active constraints (see :func:`active_set`). With ``NEEDS_FINALIZE``, ``x_local`` (3N,)
     holds the local forces in newtons. Otherwise the outputs are meaningless.
     """
     n = points.shape[0]

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 import osqp
 import scipy.sparse as sp
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from qmhil.allocation._common import (
     FloatArray,
@@ -60,7 +60,7 @@ from qmhil.allocation._common import (
     finalize,
     prepare_checked,
 )
-from qmhil.allocation._dual import ACCEPTED, NEEDS_FINALIZE, DualActive, fast_solve, kernel_array, load_kernel
+from qmhil.allocation._dual import ACCEPTED, NEEDS_FINALIZE, active_set, fast_solve, kernel_array, load_kernel
 from qmhil.allocation._exact import ActiveSet, KKTPoint, solve_kkt
 from qmhil.allocation.result import AllocationResult
 
@@ -155,7 +155,7 @@ class PyramidAllocator:
         self._p_s = float(self._p[1])
         self._last_forces_W: FloatArray | None = None  # (N, 3) last answer, N
         self._warm: _Warm | None = None
-        self._warm_dual: DualActive | None = None  # the last answer came from the fast path (lazy _Warm)
+        self._warm_dual: NDArray[np.bool_] | None = None  # the fast path's active flags if it gave the last answer
         self._lam_W: FloatArray | None = None  # last wrench multipliers, unscaled (see _lam_scaled)
         self._layouts: dict[bytes, Any] = {}  # index maps of the polish, by contact states
         self._no_limit = np.full(self._params.n_contacts, np.inf)  # fn_max for the fast path when None
@@ -351,7 +351,7 @@ class PyramidAllocator:
             return None
         self._last_forces_W = result.forces_W
         self._warm = None
-        self._warm_dual = DualActive(flags)
+        self._warm_dual = flags
         self._lam_W = lam_out
         return result
 
@@ -360,7 +360,7 @@ class PyramidAllocator:
         if self._warm is None and self._warm_dual is not None and self._lam_W is not None:
             lam = self._lam_scaled(prob)
             assert lam is not None
-            self._warm = _Warm(self._warm_dual.active_set(prob.lo_scaled), lam, None)
+            self._warm = _Warm(active_set(self._warm_dual, prob.lo_scaled), lam, None)
         self._warm_dual = None
         return self._warm
 

@@ -91,3 +91,29 @@ def test_fast_path_can_be_switched_off() -> None:
     assert allocator.solve(weight_wrench(1.0), p, n, c).feasible
     assert allocator.last_path == "full"
     assert allocator.path_counts == {"fast": 0, "full": 1}
+
+
+def test_fast_path_takes_strided_read_only_and_list_inputs() -> None:
+    rng = np.random.default_rng(11)
+    problem = grasp_sequence(rng, 4, 1)[0]
+    args = (problem.wrench_W, problem.contact_points_W, problem.normals_W, problem.com_W)
+    reference = PyramidAllocator(4, problem.mu, 1.0, 0.5).solve(*args)
+    assert reference.feasible
+
+    frozen = [np.array(a) for a in args]
+    for a in frozen:
+        a.flags.writeable = False
+    strided = [np.asfortranarray(problem.contact_points_W), np.asfortranarray(problem.normals_W)]
+    variants = {
+        "read-only": (*frozen, None),
+        "column-major": (problem.wrench_W, *strided, problem.com_W, None),
+        "lists": (*(a.tolist() for a in args), None),
+        "inf limits": (*args, np.full(4, np.inf)),
+        "scalar limit": (*args, 1e6 * float(np.linalg.norm(problem.wrench_W))),
+    }
+    for name, variant in variants.items():
+        allocator = PyramidAllocator(4, problem.mu, 1.0, 0.5)
+        result = allocator.solve(*variant)
+        assert allocator.last_path == "fast", name
+        np.testing.assert_allclose(result.forces_W, reference.forces_W, rtol=0.0, atol=1e-12, err_msg=name)
+        assert result.objective == pytest.approx(reference.objective, rel=1e-12), name
