@@ -55,6 +55,10 @@ class AgentParams:
     """SET_MESSAGE_INTERVAL requests (Hz, 0 = off): what the control law uses, nothing it does not."""
     publish_mavlink: bool = True
     """Publish every MAVLink message of the link, decoded, on ``vehicle/I/mavlink/<tx|rx>/<NAME>`` (recorder)."""
+    same_instant_wait_s: float = 0.02
+    """Wall time a tick waits for the inputs of its own instant: the F/T sample stamped with the arm state's
+    time and, at a supervisor instant, the supervisor's setpoint of that instant (they travel other routes
+    than the tick's cue and can arrive just after it). Then the tick runs on the newest ones. 0 = never wait."""
 
 
 def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, params: AgentParams | None = None,
@@ -69,6 +73,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     mav_tap = MavlinkBusTap(None, f"qmhil/{sc.team.name}", vehicle) if p.publish_mavlink else None
     chosen_link = open_autopilot_link(autopilot_backend, agent_link(vehicle, p.telemetry_hz, tap=mav_tap))
     period_ns = round(1e9 / sc.rates.agent_hz)
+    sup_period_ns = round(1e9 / sc.rates.supervisor_hz)
     meter = LoopMeter(period_ns)
     timer = AgentTimer()  # latencies and compute time, carried in the status
     readback = ParamReadback(vehicle)  # autopilot parameters, read back once at start
@@ -79,7 +84,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     wake = Wakeup()
     n_joints = len(sc.vehicles[vehicle].links)
     counters = {"stale_inputs": 0, "ticks_wait": 0, "ticks_hold": 0, "udp_in": 0, "udp_out": 0, "land_requests": 0,
-                "reanswers": 0}
+                "reanswers": 0, "waited_same_instant": 0, "ran_without_same_instant": 0}
     try:
         with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus, chosen_link as link:
             k = bus.keys
@@ -106,8 +111,10 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             now = 0
             last_tick_ns, last_cue_seq = -1, -1
             last_cmd: bm.ArmCommand | None = None
+            waiting_since: tuple[int, float] | None = None  # (cue t_ns, monotonic s) of a tick awaiting inputs
             while not stop.is_set():
-                readable, _, _ = select.select([udp.fileno(), wake.fileno()], [], [], 0.1)
+                timeout = 0.1 if waiting_since is None else 0.001
+                readable, _, _ = select.select([udp.fileno(), wake.fileno()], [], [], timeout)
                 if wake.fileno() in readable:
                     wake.drain()
                 for _ in range(256):
@@ -128,6 +135,17 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                     continue
                 if next_due is not None and arm_latest.t_ns < next_due:
                     continue
+                if p.same_instant_wait_s > 0 and not _same_instant_inputs(
+                        arm_latest.t_ns, ft_in.peek(), sp_in.peek(), sup_period_ns,
+                        sup_seen and sup_watch.is_alive("supervisor")):
+                    mono = time.monotonic()
+                    if waiting_since is None or waiting_since[0] != arm_latest.t_ns:
+                        waiting_since = (arm_latest.t_ns, mono)
+                        counters["waited_same_instant"] += 1
+                    if mono - waiting_since[1] < p.same_instant_wait_s:
+                        continue
+                    counters["ran_without_same_instant"] += 1
+                waiting_since = None
                 last_tick_ns, last_cue_seq = arm_latest.t_ns, arm_latest.seq
                 c0 = time.perf_counter_ns()
                 now = arm_latest.t_ns
@@ -202,6 +220,18 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
         **link_stats(link), **counters,
     })  # fmt: skip
     return 0
+
+
+def _same_instant_inputs(t_ns: int, ft: bm.FtSample | None, sp: bm.VehicleSetpoint | None, sup_period_ns: int,
+                         supervisor_alive: bool) -> bool:
+    """The tick at ``t_ns`` has its own instant's F/T sample and, at a supervisor instant of a live
+    supervisor that has already sent setpoints, that instant's setpoint (the in-process runner's order) when
+    the one it holds is the previous instant's (a supervisor further behind is free-running: not awaited)."""
+    if ft is None or ft.t_ns < t_ns:
+        return False
+    if supervisor_alive and sp is not None and t_ns % sup_period_ns == 0 and t_ns - sup_period_ns <= sp.t_ns < t_ns:
+        return False
+    return True
 
 
 def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float], link: AutopilotLink, tel: Any,
