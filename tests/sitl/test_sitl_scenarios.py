@@ -1,5 +1,6 @@
 """Whole scenarios in SITL (separate OS processes on loopback Zenoh, UDP and TCP) against the in-process run of
-the same scenario and seed: tracking within 1.5x + 1 cm, no lost contact, every child exits 0; and the team's
+the same scenario and seed: tracking within 1.5x + 1 cm, each vehicle's settled force error within 1.5x + 0.1 N,
+no lost contact, every child exits 0; and the team's
 children stopping on their own when the orchestrator is killed. Slip events
 are reported in both summaries, not asserted (they are not zero yet; see the issue note)."""
 
@@ -40,10 +41,7 @@ def _sitl(scenario: Path, out: Path) -> dict[str, Any]:
         kill_all(proc, out)
 
 
-# transport is not here: in SITL its team's surge oscillation after the carry is less damped than in process
-# and, on some runs, ends in slips, lost grasps and a diverged plant at the set-down (see the issue note);
-# `make sitl` runs it, and tests/sitl/test_sitl_run.py covers its first seconds.
-@pytest.mark.parametrize("name", ["paper_fig5"])
+@pytest.mark.parametrize("name", ["paper_fig5", "transport"])
 def test_scenario_in_sitl_matches_inprocess(name: str, tmp_path: Path) -> None:
     scenario = ROOT / "configs" / f"{name}.toml"
     sitl = _sitl(scenario, tmp_path)
@@ -54,6 +52,10 @@ def test_scenario_in_sitl_matches_inprocess(name: str, tmp_path: Path) -> None:
     assert sitl["contact_losses"] == 0
     assert sitl["object_pos_err_rms_m"] <= 1.5 * ip["object_pos_err_rms_m"] + 0.01, (sitl["object_pos_err_rms_m"],
                                                                                       ip["object_pos_err_rms_m"])
+    # the same force control on the same wires: the settled contact-force error as in process (it was ~2x
+    # while the SITL mocks armed untrimmed and the agents sometimes ran on the previous instant's setpoint)
+    for f_sitl, f_ip in zip(sitl["force_err_rms_settled_n"], ip["force_err_rms_settled_n"], strict=True):
+        assert f_sitl <= 1.5 * f_ip + 0.1, (sitl["force_err_rms_settled_n"], ip["force_err_rms_settled_n"])
 
 
 def test_children_stop_when_the_orchestrator_is_killed(tmp_path: Path) -> None:
