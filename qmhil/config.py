@@ -233,6 +233,10 @@ class AgentGains:
     # ours: in directions the arm's joints cannot move the end-effector, feed back p_L + nominal offset
     # instead of the measured end-effector (see control/qm_force.py); false = the paper's e_p everywhere
     centroid_feedback_unactuated: bool = True
+    # ours: base-yaw offset letting the end-effector yield along its arm's unactuated direction
+    # (δψ = k·e_u / lever, see control/qm_force.py); 0 = yaw held at the supervisor's yaw_d
+    yaw_tangent_gain: float = _chk(0.0, _nonneg, "a non-negative number")
+    yaw_tangent_max_rad: float = _chk(0.2, _positive, "a positive number")
 
 
 @dataclass(frozen=True)

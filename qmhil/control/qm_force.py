@@ -194,6 +194,7 @@ class QMForceController:
         B_th = B[:, 3:]
         d_int = d.p_e_W - d.p_L_W
         d_int_dot = B @ d.rdot  # d/dt (p_e − p_L)
+        e_p_raw = e_p
         if g.centroid_feedback_unactuated:
             # Directions the arm cannot actuate (for a 2-DOF planar arm: normal to its plane) — ours.
             # There the end-effector moves relative to the centroid only through the base attitude, and
@@ -217,7 +218,10 @@ class QMForceController:
         tau_L_d = d.g_L + m_L * (lpf + fb - zeta) - f_hat_W
         # attitude + thrust from τ_L^d
         R = d.R_WB
-        R_d = self._attitude_from_thrust(tau_L_d, sp.yaw_d_rad)
+        yaw_cmd = sp.yaw_d_rad
+        if g.yaw_tangent_gain > 0.0:
+            yaw_cmd += self._yaw_correction(B_th, e_p_raw, d.p_e_W - tm.p_WB)
+        R_d = self._attitude_from_thrust(tau_L_d, yaw_cmd)
         thrust = float(max(-tau_L_d @ (R @ _E3), 0.0))
         thrust = min(thrust, self.thrust_max_N)
         thrust_norm = float(thrust_to_command(thrust / 4.0, self.rotors))
@@ -243,6 +247,31 @@ class QMForceController:
         return new, out
 
     # --------------------------------------------------------------------------------------------
+    def _yaw_correction(self, B_th: Arr, e_p: Arr, r_BE_W: Arr) -> float:
+        """Yaw offset (rad) realising a tangential compliance of the end-effector along the one direction
+        its arm cannot move it (ours).
+
+        There the centroid feedback above leaves the end-effector's swing unregulated, and the admittance
+        target holds it to the reference contact point: an object turning in the grasp (fig4's pushed
+        sphere, a 0.5 Hz yaw mode) meets a stiff end-effector, and the tangential force errors grow. The
+        base yaw moves the end-effector directly (no tilt first): turning by δψ moves it by
+        δψ·(e_z × r_BE). δψ = k·(u·e_p) / (u·(e_z × r_BE)) lets it yield by k times its error along u,
+        clipped to ``yaw_tangent_max_rad``.
+        """
+        if B_th.shape[1] != 2:
+            return 0.0
+        u = cross3(B_th[:, 0], B_th[:, 1])
+        nu = float(np.linalg.norm(u))
+        if nu < 1e-9:
+            return 0.0
+        u = u / nu
+        lever = float(u @ cross3(_E3, r_BE_W))
+        if abs(lever) < 0.05:
+            return 0.0
+        g = self.gains
+        dpsi = g.yaw_tangent_gain * float(u @ e_p) / lever
+        return float(np.clip(dpsi, -g.yaw_tangent_max_rad, g.yaw_tangent_max_rad))
+
     @staticmethod
     def _unactuated_projector(B_th: Arr) -> Arr:
         """Projector onto the world directions the arm's joint columns of B(r) do not span."""

@@ -5,6 +5,7 @@ import pytest
 
 from qmhil.config import AgentGains, LinkConfig, VehicleConfig
 from qmhil.control.qm_force import ForceSetpoint, QMForceController, Telemetry
+from qmhil.model.qm import decompose
 from qmhil.rotations import rot_to_quat, rpy_to_rot
 
 VEHICLE = VehicleConfig(
@@ -66,3 +67,26 @@ def test_sideways_centroid_error_is_still_corrected():
     fb_ours = _feedback(True, tm)
     assert fb_ours[1] < -0.3
     assert fb_ours[1] == pytest.approx(fb_paper[1], rel=1e-6)
+
+
+def test_yaw_correction_moves_the_end_effector_by_k_times_its_error_along_the_unactuated_direction():
+    k = 0.5
+    ctl = QMForceController(VEHICLE, AgentGains(yaw_tangent_gain=k), 0.005)
+    tm = _telemetry()
+    d = ctl.decompose(tm)
+    B_th = d.B[:, 3:]
+    u = np.cross(B_th[:, 0], B_th[:, 1])
+    u /= np.linalg.norm(u)
+    r_BE = d.p_e_W - tm.p_WB
+    e = 0.01
+    dpsi = ctl._yaw_correction(B_th, e * u, r_BE)
+    # turn the base by dpsi (yaw of the ZYX coordinates) and measure where the end-effector went
+    q, v = ctl.generalized_state(tm)
+    q[3] += dpsi
+    moved = decompose(ctl.qm, q, v).p_e_W - d.p_e_W
+    assert float(u @ moved) == pytest.approx(k * e, rel=0.02)
+    # an error in the arm's plane is the arm's to correct: no yaw
+    in_plane = B_th[:, 0] / np.linalg.norm(B_th[:, 0])
+    assert ctl._yaw_correction(B_th, 0.01 * in_plane, r_BE) == pytest.approx(0.0, abs=1e-9)
+    # clipped
+    assert abs(ctl._yaw_correction(B_th, 10.0 * u, r_BE)) == pytest.approx(ctl.gains.yaw_tangent_max_rad)
