@@ -20,6 +20,7 @@ step (``saturated=True``) an integrator update is only kept where it shrinks the
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,6 +80,33 @@ class AttitudeParams:
     def inertia(self) -> Vec:
         return np.asarray(self.inertia_B, dtype=float)
 
+    @functools.cached_property
+    def _arrays(self) -> _GainArrays:
+        """The gains as read-only float arrays, built once per parameter set (not at every step)."""
+        k = np.array(self.k_att, dtype=float)
+        k[2] /= self.yaw_weight
+        return _GainArrays(*(_readonly(a) for a in (
+            k, np.asarray(self.max_rate_rad_s, dtype=float), np.asarray(self.rate_p, dtype=float),
+            np.asarray(self.rate_i, dtype=float), np.asarray(self.rate_d, dtype=float),
+            np.asarray(self.rate_int_limit, dtype=float), np.asarray(self.inertia_B, dtype=float))))
+
+
+@dataclass(frozen=True)
+class _GainArrays:
+    k_att_eff: Vec  # k_att with the yaw gain divided by yaw_weight
+    max_rate: Vec
+    kp: Vec
+    ki: Vec
+    kd: Vec
+    int_limit: Vec
+    inertia: Vec
+
+
+def _readonly(a: Vec) -> Vec:
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
 
 def _zeros3() -> Vec:
     return np.zeros(3)
@@ -126,13 +154,12 @@ def attitude_rate_setpoint(
     q_target = quat.multiply(q_red, quat.from_axis_angle((0.0, 0.0, 1.0), w * yaw_left))
 
     q_e = quat.canonical(quat.multiply(quat.conjugate(q), q_target))
-    k = np.array(params.k_att, dtype=float)
-    k[2] /= w
-    rate_sp = 2.0 * k * q_e[1:]
+    arrays = params._arrays
+    rate_sp = 2.0 * arrays.k_att_eff * q_e[1:]
     if np.isfinite(yaw_rate_ff):
         # World down axis expressed in body: third row of R.
         rate_sp = rate_sp + quat.to_rotation_matrix(q)[2, :] * float(yaw_rate_ff)
-    lim = np.asarray(params.max_rate_rad_s, dtype=float)
+    lim = arrays.max_rate
     return np.clip(rate_sp, -lim, lim)
 
 
@@ -162,10 +189,8 @@ def rate_step(
     else:
         omega_dot = np.zeros(3)
 
-    kp = np.asarray(params.rate_p, dtype=float)
-    ki = np.asarray(params.rate_i, dtype=float)
-    kd = np.asarray(params.rate_d, dtype=float)
-    lim = np.asarray(params.rate_int_limit, dtype=float)
+    arrays = params._arrays
+    kp, ki, kd, lim = arrays.kp, arrays.ki, arrays.kd, arrays.int_limit
 
     i_old = state.integrator
     i_new = i_old + ki * e * dt_s
@@ -174,7 +199,7 @@ def rate_step(
     i_new = np.clip(i_new, -lim, lim)
 
     accel_sp = kp * e + i_new - kd * omega_dot
-    torque = params.inertia @ accel_sp
+    torque = arrays.inertia @ accel_sp
     new_state = AttitudeState(
         integrator=i_new,
         omega_prev_B=omega.copy(),

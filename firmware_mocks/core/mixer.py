@@ -152,6 +152,11 @@ def command_to_thrust(u: float, max_thrust_N: float, curve_frac: float) -> float
 def command_to_thrust(u: NDArray[np.float64], max_thrust_N: ArrayLike, curve_frac: ArrayLike) -> Vec: ...
 def command_to_thrust(u, max_thrust_N, curve_frac):  # type: ignore[no-untyped-def]
     """Thrust (N) of a rotor at command u ∈ [0, 1] (clipped): F_max (a u² + (1 − a) u)."""
+    if type(u) is float and type(max_thrust_N) is float and type(curve_frac) is float:
+        # scalar fast path: the same operations on Python floats, clipped as np.clip clips (NaN kept)
+        uf = u if (u > 0.0 or u != u) else 0.0
+        uf = uf if (uf < 1.0 or uf != uf) else 1.0
+        return max_thrust_N * (curve_frac * uf * uf + (1.0 - curve_frac) * uf)
     uc = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
     a = np.asarray(curve_frac, dtype=float)
     out = np.asarray(max_thrust_N, dtype=float) * (a * uc * uc + (1.0 - a) * uc)
@@ -213,7 +218,7 @@ def mix(
     freeze its integrator. Non-finite inputs give zero thrust and ``saturated=True``.
     """
     tau = np.asarray(torque_B, dtype=float).reshape(3)
-    f_max = geometry.max_thrusts_N
+    f_max, curve = _rotor_arrays(geometry)
     n = geometry.n_rotors
     if not (np.isfinite(thrust_total_N) and np.all(np.isfinite(tau))):
         zeros = np.zeros(n)
@@ -224,7 +229,6 @@ def mix(
     f_rp = b[:, 1:3] @ tau[:2]
     f_yaw = b[:, 3] * tau[2]
 
-    curve = np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors])
     exact = f_rp + float(thrust_total_N) * b_t + f_yaw
     if thrust_total_N >= 0.0 and np.all(exact >= 0.0) and np.all(exact <= f_max):  # feasible: no priorities needed
         return exact, thrust_to_command(exact, f_max, curve), False
@@ -245,8 +249,18 @@ def mix(
 
     thrusts = np.clip(base + k * f_yaw, 0.0, f_max)
     saturated = bool(s < 1.0 - 1e-9 or abs(c - thrust_total_N) > 1e-9 * max(1.0, abs(thrust_total_N)) or k < 1.0 - 1e-9)
-    commands = thrust_to_command(thrusts, f_max, np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors]))
+    commands = thrust_to_command(thrusts, f_max, curve)
     return thrusts, commands, saturated
+
+
+@functools.lru_cache(maxsize=64)
+def _rotor_arrays(geometry: RotorGeometry) -> tuple[Vec, Vec]:
+    """(per-rotor maximum thrust N, per-rotor thrust-curve fraction), read-only, once per geometry."""
+    f_max = geometry.max_thrusts_N
+    curve = np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors])
+    f_max.flags.writeable = False
+    curve.flags.writeable = False
+    return f_max, curve
 
 
 @functools.lru_cache(maxsize=64)

@@ -104,5 +104,8 @@ def from_two_vectors(u: ArrayLike, v: ArrayLike) -> Vec | None:
     c = float(ua @ va)
     if c < -1.0 + 1e-9:
         return None
-    q = np.concatenate([[1.0 + c], np.cross(ua, va)])
+    u0, u1, u2 = ua.tolist()
+    v0, v1, v2 = va.tolist()
+    # u × v written out (the same products and differences as np.cross, without its overhead)
+    q = np.array([1.0 + c, u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
     return q / np.linalg.norm(q)

@@ -137,8 +137,7 @@ def decompose(qm: QMModel, q: Arr, v: Arr) -> Decomposition:
     pin.forwardKinematics(model, data, q, v, zero)
     pin.updateFramePlacements(model, data)
     pin.computeJointJacobians(model, data, q)
-    M = pin.crba(model, data, q)
-    M = np.triu(M) + np.triu(M, 1).T
+    M = _symmetric_from_upper(pin.crba(model, data, q))
     h = pin.rnea(model, data, q, v, zero)  # Coriolis + gravity
     g = pin.computeGeneralizedGravity(model, data, q)
     pin.centerOfMass(model, data, q, v, zero)
@@ -151,7 +150,7 @@ def decompose(qm: QMModel, q: Arr, v: Arr) -> Decomposition:
     p_e = np.array(data.oMf[qm.ee_frame].translation)
     v_e = J_e @ v
     J_com_r_pin = J_com[:, 3:]
-    T_inv = np.eye(nv)
+    T_inv = _eye(nv)
     T_inv[:3, 3:] = -J_com_r_pin
     M_t = T_inv.T @ M @ T_inv
     rhs = M[:, :3] @ (-Jdot_com_v) + (h - g)
@@ -215,3 +214,30 @@ def coriolis_matrix_E(qm: QMModel, q: Arr, v: Arr, eps: float = 1e-6) -> tuple[A
         for j in range(n):
             C[i, j] = 0.5 * sum((dM[k][i, j] + dM[j][i, k] - dM[i][j, k]) * rdot[k] for k in range(n))
     return M_E, C
+
+
+_EYES: dict[int, Arr] = {}
+_LOWER: dict[int, tuple[Arr, Arr]] = {}
+
+
+def _eye(n: int) -> Arr:
+    """A fresh n × n identity (a copy of a cached one: np.eye is slow for a per-tick call)."""
+    e = _EYES.get(n)
+    if e is None:
+        e = _EYES[n] = np.eye(n)
+    return e.copy()
+
+
+def _symmetric_from_upper(M: Arr) -> Arr:
+    """``np.triu(M) + np.triu(M, 1).T`` (CRBA fills the upper triangle), without the two triu copies.
+
+    Every element is the same sum with an exact zero as there (``x + 0.0``, so even a ``-0.0`` comes out
+    as ``np.triu`` would give it)."""
+    n = M.shape[0]
+    il = _LOWER.get(n)
+    if il is None:
+        il = _LOWER[n] = np.tril_indices(n, -1)
+    S = np.array(M)
+    S[il] = S.T[il]
+    S += 0.0
+    return S

@@ -22,6 +22,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
+import msgspec
 import numpy as np
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -78,11 +79,12 @@ def sanitize(value: Any) -> Any:
 
 
 def encode(payload: Mapping[str, Any]) -> bytes:
-    """Compact JSON; non-finite floats become ``null``."""
-    try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_plain).encode()
-    except ValueError:  # NaN or ±inf somewhere
-        return json.dumps(sanitize(payload), separators=(",", ":"), allow_nan=False).encode()
+    """Compact JSON; non-finite floats become ``null``.
+
+    msgspec's encoder (several times faster than ``json.dumps`` on the runner's per-tick payloads): the
+    same values, written in the shortest round-trip form (``1e-05`` is ``0.00001``), NaN and ±inf as ``null``.
+    """
+    return _ENCODER.encode(payload)
 
 
 class McapRecorder:
@@ -219,3 +221,6 @@ def _plain(x: Any) -> Any:
     if isinstance(x, np.generic):
         return x.item()
     raise TypeError(f"{type(x).__name__} is not JSON serialisable")
+
+
+_ENCODER = msgspec.json.Encoder(enc_hook=_plain)
