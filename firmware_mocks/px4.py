@@ -991,7 +991,7 @@ class Px4Mock:
         self._ctrl_out = out
         self.counters.control_steps += 1
         u = np.clip(np.nan_to_num(out.motor_commands_u, nan=0.0), 0.0, 1.0)
-        self._actuators = ActuatorControls(t_ns, tuple(float(x) for x in u), True, self._base_mode())
+        self._actuators = ActuatorControls(t_ns, tuple(u.tolist()), True, self._base_mode())
 
     def _current_setpoint(self, t_ns: int, e: VehicleEstimate) -> _Setpoint:
         if self.nav_state == NavState.OFFBOARD and self._offboard_sp is not None:
@@ -1157,7 +1157,7 @@ class Px4Mock:
             v = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
             accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) * (_G / 1000.0)
             prev = self._estimate
-            if np.all(np.isfinite(q)) and np.all(np.isfinite(p)) and np.all(np.isfinite(v)):
+            if np.isfinite(q).all() and np.isfinite(p).all() and np.isfinite(v).all():
                 p, v = self._fuse_position(t_ns, q, p, v, prev.accel_B if prev is not None else accel)
             self._estimate = VehicleEstimate(
                 t_ns=t_ns,
@@ -1174,7 +1174,7 @@ class Px4Mock:
                 updated = int(msg.fields_updated)
                 omega = np.array([msg.xgyro, msg.ygyro, msg.zgyro], dtype=float) if updated & 0x38 else e.omega_B
                 accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) if updated & 0x07 else e.accel_B
-                if np.all(np.isfinite(omega)) and np.all(np.isfinite(accel)):
+                if np.isfinite(omega).all() and np.isfinite(accel).all():
                     self._estimate = replace(e, t_ns=max(e.t_ns, t_ns), omega_B=omega, accel_B=accel)
             self.tick(t_ns if now_ns is None else int(now_ns))
             self._send_actuators(int(msg.time_usec))
@@ -1191,7 +1191,7 @@ class Px4Mock:
             return p_fix, v_fix
         _, p_hat, v_hat = nav
         a_W = quat.to_rotation_matrix(quat.normalize(q)) @ accel_B + np.array([0.0, 0.0, _G])
-        if not np.all(np.isfinite(a_W)):
+        if not np.isfinite(a_W).all():
             a_W = np.zeros(3)
         p_hat = p_hat + v_hat * dt + 0.5 * a_W * dt * dt
         v_hat = v_hat + a_W * dt

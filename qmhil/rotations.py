@@ -40,7 +40,7 @@ def vee(m: Vec) -> Vec:
 
 def quat_to_rot(q: Vec) -> Vec:
     """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
+    w, x, y, z = _floats(q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -52,27 +52,28 @@ def quat_to_rot(q: Vec) -> Vec:
 
 def rot_to_quat(r: Vec) -> Vec:
     """Unit quaternion (w, x, y, z) with w ≥ 0 of a rotation matrix (Shepperd's method)."""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = _rows(r)  # Python floats: same arithmetic
+    tr = m00 + m11 + m22
     if tr > 0.0:
         s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s])
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = np.array([(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s])
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = np.array([(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s])
+        q = np.array([0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s])
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * np.sqrt(1.0 + m00 - m11 - m22)
+        q = np.array([(m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s])
+    elif m11 > m22:
+        s = 2.0 * np.sqrt(1.0 + m11 - m00 - m22)
+        q = np.array([(m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s])
     else:
-        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = np.array([(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s])
+        s = 2.0 * np.sqrt(1.0 + m22 - m00 - m11)
+        q = np.array([(m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s])
     q = q / np.linalg.norm(q)
     return q if q[0] >= 0.0 else -q
 
 
 def quat_mul(a: Vec, b: Vec) -> Vec:
     """Hamilton product a ⊗ b."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
+    aw, ax, ay, az = _floats(a)
+    bw, bx, by, bz = _floats(b)
     return np.array(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -84,7 +85,8 @@ def quat_mul(a: Vec, b: Vec) -> Vec:
 
 
 def quat_conj(q: Vec) -> Vec:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
+    w, x, y, z = _floats(q)
+    return np.array([w, -x, -y, -z])
 
 
 def rpy_to_rot(roll: float, pitch: float, yaw: float) -> Vec:
@@ -111,3 +113,12 @@ def rot_to_rpy(r: Vec) -> Vec:
 
 def yaw_of(r: Vec) -> float:
     return float(np.arctan2(r[1, 0], r[0, 0]))
+
+
+def _floats(v: Vec) -> list[float]:
+    """The elements as Python floats: the same IEEE arithmetic as on numpy scalars, several times faster."""
+    return v.tolist() if isinstance(v, np.ndarray) else list(v)
+
+
+def _rows(r: Vec) -> list[list[float]]:
+    return r.tolist() if isinstance(r, np.ndarray) else [list(row) for row in r]

@@ -21,6 +21,7 @@ step (``saturated=True``) an integrator update is only kept where it shrinks the
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -178,7 +179,7 @@ def rate_step(
     """
     omega = np.asarray(omega_B, dtype=float).reshape(3)
     rate_sp = np.asarray(rate_sp_B, dtype=float).reshape(3)
-    if not (np.all(np.isfinite(omega)) and np.all(np.isfinite(rate_sp)) and np.isfinite(dt_s) and dt_s > 0):
+    if not (np.isfinite(omega).all() and np.isfinite(rate_sp).all() and math.isfinite(dt_s) and dt_s > 0):
         return state, np.zeros(3)
 
     e = rate_sp - omega

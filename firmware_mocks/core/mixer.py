@@ -19,6 +19,7 @@ total thrust: ``T(t) = Σ_i F_i(u = t)``.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import overload
 
@@ -89,6 +90,12 @@ class RotorGeometry:
     @property
     def n_rotors(self) -> int:
         return len(self.rotors)
+
+    @functools.cached_property
+    def _mix_arrays(self) -> tuple[Vec, Vec, Vec]:
+        """(pseudo-inverse of the allocation matrix, per-rotor max thrust N, per-rotor curve fraction),
+        read-only, built once per geometry (mix runs at the control rate)."""
+        return _pinv(self), *_rotor_arrays(self)
 
     @property
     def max_thrusts_N(self) -> Vec:
@@ -218,19 +225,18 @@ def mix(
     freeze its integrator. Non-finite inputs give zero thrust and ``saturated=True``.
     """
     tau = np.asarray(torque_B, dtype=float).reshape(3)
-    f_max, curve = _rotor_arrays(geometry)
+    b, f_max, curve = geometry._mix_arrays  # b: n × 4, columns: unit thrust, roll, pitch, yaw
     n = geometry.n_rotors
-    if not (np.isfinite(thrust_total_N) and np.all(np.isfinite(tau))):
+    if not (math.isfinite(thrust_total_N) and np.isfinite(tau).all()):
         zeros = np.zeros(n)
         return zeros, zeros.copy(), True
 
-    b = _pinv(geometry)  # n × 4, columns: unit thrust, roll, pitch, yaw
     b_t = b[:, 0]
     f_rp = b[:, 1:3] @ tau[:2]
     f_yaw = b[:, 3] * tau[2]
 
     exact = f_rp + float(thrust_total_N) * b_t + f_yaw
-    if thrust_total_N >= 0.0 and np.all(exact >= 0.0) and np.all(exact <= f_max):  # feasible: no priorities needed
+    if thrust_total_N >= 0.0 and (exact >= 0.0).all() and (exact <= f_max).all():  # feasible: no priorities needed
         return exact, thrust_to_command(exact, f_max, curve), False
 
     # 1. roll/pitch: largest s ∈ [0, 1] for which some collective c keeps s·f_rp + c·b_t in the box.

@@ -7,6 +7,8 @@ quaternion MAVLink calls "rotation from NED to body FRD" (the attitude of the bo
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -27,8 +29,8 @@ Vec = NDArray[np.float64]
 
 def multiply(a: ArrayLike, b: ArrayLike) -> Vec:
     """Hamilton product a ⊗ b."""
-    aw, ax, ay, az = np.asarray(a, dtype=float)
-    bw, bx, by, bz = np.asarray(b, dtype=float)
+    aw, ax, ay, az = np.asarray(a, dtype=float).tolist()  # Python floats: the same arithmetic, faster
+    bw, bx, by, bz = np.asarray(b, dtype=float).tolist()
     return np.array(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -41,15 +43,15 @@ def multiply(a: ArrayLike, b: ArrayLike) -> Vec:
 
 def conjugate(q: ArrayLike) -> Vec:
     """Conjugate (the inverse for a unit quaternion)."""
-    qa = np.asarray(q, dtype=float)
-    return np.array([qa[0], -qa[1], -qa[2], -qa[3]])
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    return np.array([w, -x, -y, -z])
 
 
 def normalize(q: ArrayLike) -> Vec:
     """Unit quaternion in the direction of ``q``; raises ValueError for a zero or non-finite input."""
     qa = np.asarray(q, dtype=float)
     n = float(np.linalg.norm(qa))
-    if not np.isfinite(n) or n < 1e-12:
+    if not math.isfinite(n) or n < 1e-12:
         raise ValueError(f"cannot normalise quaternion {qa!r}")
     return qa / n
 
@@ -62,7 +64,7 @@ def canonical(q: ArrayLike) -> Vec:
 
 def to_rotation_matrix(q: ArrayLike) -> Vec:
     """Rotation matrix R with v_W = R @ v_B for q = q_W_B (unit quaternion)."""
-    w, x, y, z = np.asarray(q, dtype=float)
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

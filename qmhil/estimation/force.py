@@ -143,7 +143,14 @@ class KalmanForceEstimator:
         kf.F = self._F_nominal.copy()
         kf.Q = self._Q_nominal.copy()
         kf.R = np.array([[self.params.r_ft_N2]])
+        # the measurement is scalar per axis: S is 1 × 1 and its inverse the reciprocal (np.linalg.inv
+        # of a 1 × 1 gives the same number, through LAPACK); filterpy lets the inverse be replaced
+        kf.inv = _inv_1x1
         self._kf = kf
+        # constant matrices, built once instead of at every step (R as filterpy would build it from a scalar)
+        p = self.params
+        self._P0 = np.diag([p.p0_f_N2, p.p0_fdot_N2_s2])
+        self._R = {p.r_ft_N2: np.eye(1) * p.r_ft_N2, p.r_residual_N2: np.eye(1) * p.r_residual_N2}
 
     def init_state(self) -> KalmanForceState:
         p = self.params
@@ -176,7 +183,8 @@ class KalmanForceEstimator:
         z_res, bad = _finite_or_none(residual_meas_W)
         n_nonfinite += bad
 
-        P0 = np.diag([p.p0_f_N2, p.p0_fdot_N2_s2])
+        P0 = self._P0
+        R_of = self._R
         kf = self._kf
         fast = self._shared_covariance_step(state, F, Q, z_ft, z_res, n_nonfinite)
         if fast is not None:
@@ -203,7 +211,7 @@ class KalmanForceEstimator:
                     # The gate has fired too often in a row: the force has changed, not spiked.
                     kf.P = P0.copy()
                 gated_in_row[channel, axis] = 0
-                kf.update(np.array([[z[axis]]]), R=r)
+                kf.update(np.array([[z[axis]]]), R=R_of[r])
             x = np.asarray(kf.x, dtype=float).reshape(2)
             P_axis = np.asarray(kf.P, dtype=float)
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P_axis))):  # pragma: no cover - defensive
@@ -256,7 +264,7 @@ class KalmanForceEstimator:
             if p.gate_nis is not None and float(np.max(innov * innov)) / s_cov > p.gate_nis:
                 return None
             kf.x = np.array([[X[0, 0]], [X[1, 0]]])
-            kf.update(np.array([[z[0]]]), R=r)
+            kf.update(np.array([[z[0]]]), R=self._R[r])
             K = np.asarray(kf.K, dtype=float).reshape(2, 1)
             X = X + K @ innov.reshape(1, 3)
         P_axis = np.asarray(kf.P, dtype=float)
@@ -336,6 +344,11 @@ class LowPassForceEstimator:
 
 # --------------------------------------------------------------------------------------------------
 # private helpers
+
+
+def _inv_1x1(S: Vec) -> Vec:
+    """Inverse of the 1 × 1 innovation covariance (the Kalman filter's ``inv``)."""
+    return 1.0 / S
 
 
 def _frozen(a: NDArray[Any]) -> NDArray[Any]:
