@@ -37,6 +37,8 @@ __all__ = [
 Arr = NDArray[np.float64]
 _E3 = np.array([0.0, 0.0, 1.0])
 _G_W = np.array([0.0, 0.0, 9.81])
+_I3 = np.eye(3)
+_I3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,7 @@ class QMForceController:
         self.thrust_max_N = 4.0 * self.rotors.max_thrust_N
         self.n_arm = self.qm.n_arm
         self._torque_limits = np.array([lk.torque_limit_Nm for lk in vehicle.links])
+        self._eye_arm = np.eye(self.n_arm)
         # σ_max: the best manipulability over a grid of arm postures (level base)
         self.sigma_max = self._sigma_max()
 
@@ -177,7 +180,7 @@ class QMForceController:
         n = sp.n_W
         if g.tangent_hold_per_s > 0.0:
             P_n = np.outer(n, n)
-            P_t = np.eye(3) - P_n
+            P_t = _I3 - P_n
         else:
             P_n, P_t = np.eye(3), np.zeros((3, 3))
         e_f_n = P_n @ e_f
@@ -230,7 +233,7 @@ class QMForceController:
         phi_ddot = st.phi_ddot + a_phi * ((phi_dot - st.phi_dot_prev) / dt - st.phi_ddot)
         rhs = a_E - B[:, :3] @ phi_ddot
         lam2 = 1e-4
-        theta_ddot = np.linalg.solve(B_th.T @ B_th + lam2 * np.eye(self.n_arm), B_th.T @ rhs)
+        theta_ddot = np.linalg.solve(B_th.T @ B_th + lam2 * self._eye_arm, B_th.T @ rhs)
         r_ddot = np.concatenate([phi_ddot, theta_ddot])
         f_E = B.T @ f_hat_W
         tau_E = d.M_E @ r_ddot + d.C_E_rdot - f_E

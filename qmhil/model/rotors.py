@@ -51,8 +51,18 @@ def rotor_layout(cfg: RotorConfig) -> RotorLayout:
 
 def command_to_thrust(u: Arr | float, layout: RotorLayout) -> Arr:
     """Static thrust (N) of a motor command u ∈ [0, 1]: T = T_max (a u² + (1 − a) u)."""
-    u = np.clip(u, 0.0, 1.0)
     a = layout.curve_quadratic_frac
+    if isinstance(u, np.ndarray) and u.ndim == 1 and u.dtype == np.float64:
+        # the plant's per-step call on its four commands: the same operations on Python floats
+        # (clipped as np.clip clips, NaN kept), without a dozen tiny numpy temporaries
+        t_max, b = layout.max_thrust_N, 1.0 - a
+        out = []
+        for x in u.tolist():
+            x = x if (x > 0.0 or x != x) else 0.0
+            x = x if (x < 1.0 or x != x) else 1.0
+            out.append(t_max * (a * x * x + b * x))
+        return np.array(out)
+    u = np.clip(u, 0.0, 1.0)
     return np.asarray(layout.max_thrust_N * (a * u * u + (1.0 - a) * u))
 
 

@@ -529,4 +529,5 @@ def state_is_sane(ps: PlantState, bound_m: float = 1.0e4) -> bool:
     loop has blown up (before the wire encoders overflow)."""
     o = ps.object
     parts = [o.p_W, o.v_W, o.q_WO] + [a for v in ps.vehicles for a in (v.q, v.v)]
-    return all(bool(np.all(np.isfinite(a)) and np.all(np.abs(a) < bound_m)) for a in parts)
+    # one comparison over everything: |x| < bound is False for NaN and ±inf, so it is the finiteness test too
+    return bool((np.abs(np.concatenate(parts)) < bound_m).all())
