@@ -990,7 +990,8 @@ class Px4Mock:
         )
         self._ctrl_out = out
         self.counters.control_steps += 1
-        u = np.clip(np.nan_to_num(out.motor_commands_u, nan=0.0), 0.0, 1.0)
+        m = out.motor_commands_u
+        u = np.clip(np.where(np.isnan(m), 0.0, m), 0.0, 1.0)  # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did)
         self._actuators = ActuatorControls(t_ns, tuple(u.tolist()), True, self._base_mode())
 
     def _current_setpoint(self, t_ns: int, e: VehicleEstimate) -> _Setpoint:
@@ -1175,7 +1176,7 @@ class Px4Mock:
                 omega = np.array([msg.xgyro, msg.ygyro, msg.zgyro], dtype=float) if updated & 0x38 else e.omega_B
                 accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) if updated & 0x07 else e.accel_B
                 if np.isfinite(omega).all() and np.isfinite(accel).all():
-                    self._estimate = replace(e, t_ns=max(e.t_ns, t_ns), omega_B=omega, accel_B=accel)
+                    self._estimate = VehicleEstimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel)
             self.tick(t_ns if now_ns is None else int(now_ns))
             self._send_actuators(int(msg.time_usec))
         elif mid == M.MAVLINK_MSG_ID_HIL_GPS:

@@ -105,9 +105,12 @@ def rpy_to_rot(roll: float, pitch: float, yaw: float) -> Vec:
 
 def rot_to_rpy(r: Vec) -> Vec:
     """Roll, pitch, yaw (ZYX) of a rotation matrix."""
-    pitch = -np.arcsin(np.clip(r[2, 0], -1.0, 1.0))
-    roll = np.arctan2(r[2, 1], r[2, 2])
-    yaw = np.arctan2(r[1, 0], r[0, 0])
+    (r00, _, _), (r10, _, _), (r20, r21, r22) = _rows(r)
+    s = r20 if (r20 > -1.0 or r20 != r20) else -1.0  # np.clip(r20, -1, 1), NaN kept
+    s = s if (s < 1.0 or s != s) else 1.0
+    pitch = -np.arcsin(s)
+    roll = np.arctan2(r21, r22)
+    yaw = np.arctan2(r10, r00)
     return np.array([roll, pitch, yaw])
 
 

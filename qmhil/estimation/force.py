@@ -211,7 +211,8 @@ class KalmanForceEstimator:
                     # The gate has fired too often in a row: the force has changed, not spiked.
                     kf.P = P0.copy()
                 gated_in_row[channel, axis] = 0
-                kf.update(np.array([[z[axis]]]), R=R_of[r])
+                # R and H passed: filterpy then takes z as the (1, 1) column it is (no reshape, no eye(1) * r)
+                kf.update(np.array([[z[axis]]]), R=R_of[r], H=kf.H)
             x = np.asarray(kf.x, dtype=float).reshape(2)
             P_axis = np.asarray(kf.P, dtype=float)
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P_axis))):  # pragma: no cover - defensive
@@ -264,7 +265,7 @@ class KalmanForceEstimator:
             if p.gate_nis is not None and float(np.max(innov * innov)) / s_cov > p.gate_nis:
                 return None
             kf.x = np.array([[X[0, 0]], [X[1, 0]]])
-            kf.update(np.array([[z[0]]]), R=self._R[r])
+            kf.update(np.array([[z[0]]]), R=self._R[r], H=kf.H)
             K = np.asarray(kf.K, dtype=float).reshape(2, 1)
             X = X + K @ innov.reshape(1, 3)
         P_axis = np.asarray(kf.P, dtype=float)
