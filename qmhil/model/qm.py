@@ -217,7 +217,7 @@ def coriolis_matrix_E(qm: QMModel, q: Arr, v: Arr, eps: float = 1e-6) -> tuple[A
 
 
 _EYES: dict[int, Arr] = {}
-_LOWER: dict[int, tuple[Arr, Arr]] = {}
+_LOWER: dict[int, tuple[NDArray[np.intp], NDArray[np.intp]]] = {}
 
 
 def _eye(n: int) -> Arr:
