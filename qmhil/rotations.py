@@ -106,8 +106,8 @@ def rpy_to_rot(roll: float, pitch: float, yaw: float) -> Vec:
 def rot_to_rpy(r: Vec) -> Vec:
     """Roll, pitch, yaw (ZYX) of a rotation matrix."""
     (r00, _, _), (r10, _, _), (r20, r21, r22) = _rows(r)
-    s = r20 if (r20 > -1.0 or r20 != r20) else -1.0  # np.clip(r20, -1, 1), NaN kept
-    s = s if (s < 1.0 or s != s) else 1.0
+    s = -1.0 if r20 < -1.0 else r20  # np.clip(r20, -1, 1), NaN kept
+    s = 1.0 if s > 1.0 else s
     pitch = -np.arcsin(s)
     roll = np.arctan2(r21, r22)
     yaw = np.arctan2(r10, r00)

@@ -161,8 +161,8 @@ def command_to_thrust(u, max_thrust_N, curve_frac):  # type: ignore[no-untyped-d
     """Thrust (N) of a rotor at command u ∈ [0, 1] (clipped): F_max (a u² + (1 − a) u)."""
     if type(u) is float and type(max_thrust_N) is float and type(curve_frac) is float:
         # scalar fast path: the same operations on Python floats, clipped as np.clip clips (NaN kept)
-        uf = u if (u > 0.0 or u != u) else 0.0
-        uf = uf if (uf < 1.0 or uf != uf) else 1.0
+        uf = 0.0 if u < 0.0 else u
+        uf = 1.0 if uf > 1.0 else uf
         return max_thrust_N * (curve_frac * uf * uf + (1.0 - curve_frac) * uf)
     uc = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
     a = np.asarray(curve_frac, dtype=float)
@@ -176,6 +176,10 @@ def thrust_to_command(thrust_N: float, max_thrust_N: float, curve_frac: float) -
 def thrust_to_command(thrust_N: NDArray[np.float64], max_thrust_N: ArrayLike, curve_frac: ArrayLike) -> Vec: ...
 def thrust_to_command(thrust_N, max_thrust_N, curve_frac):  # type: ignore[no-untyped-def]
     """Inverse thrust curve: command u ∈ [0, 1] giving ``thrust_N`` (clipped to [0, F_max])."""
+    if (type(thrust_N) is np.ndarray and type(max_thrust_N) is np.ndarray and type(curve_frac) is np.ndarray
+            and thrust_N.ndim == 1 and thrust_N.shape == max_thrust_N.shape == curve_frac.shape
+            and thrust_N.dtype == max_thrust_N.dtype == curve_frac.dtype == np.float64):
+        return _thrust_to_command_rotors(thrust_N, max_thrust_N, curve_frac)
     f = np.clip(np.asarray(thrust_N, dtype=float) / np.asarray(max_thrust_N, dtype=float), 0.0, 1.0)
     a = np.asarray(curve_frac, dtype=float)
     b = 1.0 - a
@@ -184,6 +188,23 @@ def thrust_to_command(thrust_N, max_thrust_N, curve_frac):  # type: ignore[no-un
     out = np.where(den > 0.0, 2.0 * f / np.where(den > 0.0, den, 1.0), 0.0)
     out = np.clip(out, 0.0, 1.0)
     return float(out) if np.ndim(out) == 0 else out
+
+
+def _thrust_to_command_rotors(thrust_N: Vec, max_thrust_N: Vec, curve_frac: Vec) -> Vec:
+    """:func:`thrust_to_command` for per-rotor float arrays (the mixer's call at the control rate): the same
+    operations on Python floats, each clip and ``np.where`` written out as numpy's array loops do them
+    (NaN passes, ``-0.0`` stays ``-0.0`` against a bound of 0)."""
+    out = []
+    for t, f_max, a in zip(thrust_N.tolist(), max_thrust_N.tolist(), curve_frac.tolist(), strict=True):
+        f = t / f_max
+        f = 0.0 if f < 0.0 else f
+        f = 1.0 if f > 1.0 else f
+        b = 1.0 - a
+        den = b + math.sqrt(b * b + 4.0 * a * f)
+        u = 2.0 * f / den if den > 0.0 else 0.0
+        u = 0.0 if u < 0.0 else u
+        out.append(1.0 if u > 1.0 else u)
+    return np.array(out)
 
 
 def thrust_norm_to_newtons(thrust_norm: float, geometry: RotorGeometry) -> float:

@@ -58,8 +58,8 @@ def command_to_thrust(u: Arr | float, layout: RotorLayout) -> Arr:
         t_max, b = layout.max_thrust_N, 1.0 - a
         out = []
         for x in u.tolist():
-            x = x if (x > 0.0 or x != x) else 0.0
-            x = x if (x < 1.0 or x != x) else 1.0
+            x = 0.0 if x < 0.0 else x
+            x = 1.0 if x > 1.0 else x
             out.append(t_max * (a * x * x + b * x))
         return np.array(out)
     u = np.clip(u, 0.0, 1.0)
