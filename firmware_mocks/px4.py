@@ -803,7 +803,7 @@ class Px4Mock:
             if not np.all(np.isfinite(q)):
                 self._reject("nonfinite_quaternion", now_ns)
                 return
-            if abs(float(np.linalg.norm(q)) - 1.0) > 1e-3:
+            if abs(quat.norm(q) - 1.0) > 1e-3:
                 self._reject("nonunit_quaternion", now_ns)
                 return
             yaw_ff = float("nan")
@@ -812,7 +812,7 @@ class Px4Mock:
                 if not math.isfinite(yaw_ff):
                     self._reject("nonfinite_rate", now_ns)
                     return
-            sp = _Setpoint(now_ns, mask, thrust, q_sp=q / np.linalg.norm(q), yaw_rate_ff=yaw_ff)
+            sp = _Setpoint(now_ns, mask, thrust, q_sp=q / quat.norm(q), yaw_rate_ff=yaw_ff)
         elif not mask & (
             M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
         ):
@@ -939,8 +939,8 @@ class Px4Mock:
         hover = self._hold_params.hover_thrust_norm
         if e is None:
             return
-        still = abs(float(e.v_WB[2])) < 0.25 and float(np.linalg.norm(e.v_WB[:2])) < 0.5
-        still = still and float(np.linalg.norm(e.omega_B)) < 0.5
+        still = abs(float(e.v_WB[2])) < 0.25 and quat.norm(e.v_WB[:2]) < 0.5
+        still = still and quat.norm(e.omega_B) < 0.5
         # Ground contact: low thrust without falling, or (Land) commanding a descent that does not happen.
         descent_blocked = self.nav_state in _LAND_LIKE and abs(float(e.v_WB[2])) < 0.1
         contact = still and (thrust < 0.6 * hover or descent_blocked)

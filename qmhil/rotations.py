@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
     "cross3",
+    "vec_norm",
     "skew",
     "vee",
     "quat_to_rot",
@@ -26,6 +29,15 @@ def cross3(a: Vec, b: Vec) -> Vec:
     a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
     b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def vec_norm(x: Vec) -> float:
+    """``np.linalg.norm`` of a float64 vector without its Python overhead: the same ``ravel``, dot product and
+    (correctly rounded) square root, so the same number; anything else goes to numpy."""
+    if type(x) is np.ndarray and x.ndim == 1 and x.dtype == np.float64:
+        y = x.ravel(order="K")
+        return math.sqrt(y.dot(y))
+    return float(np.linalg.norm(x))
 
 
 def skew(v: Vec) -> Vec:
@@ -66,7 +78,7 @@ def rot_to_quat(r: Vec) -> Vec:
     else:
         s = 2.0 * np.sqrt(1.0 + m22 - m00 - m11)
         q = np.array([(m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s])
-    q = q / np.linalg.norm(q)
+    q = q / vec_norm(q)
     return q if q[0] >= 0.0 else -q
 
 

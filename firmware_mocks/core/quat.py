@@ -20,6 +20,7 @@ __all__ = [
     "from_euler_zyx",
     "from_two_vectors",
     "multiply",
+    "norm",
     "normalize",
     "to_rotation_matrix",
 ]
@@ -50,7 +51,7 @@ def conjugate(q: ArrayLike) -> Vec:
 def normalize(q: ArrayLike) -> Vec:
     """Unit quaternion in the direction of ``q``; raises ValueError for a zero or non-finite input."""
     qa = np.asarray(q, dtype=float)
-    n = float(np.linalg.norm(qa))
+    n = norm(qa)
     if not math.isfinite(n) or n < 1e-12:
         raise ValueError(f"cannot normalise quaternion {qa!r}")
     return qa / n
@@ -77,7 +78,7 @@ def to_rotation_matrix(q: ArrayLike) -> Vec:
 def from_axis_angle(axis: ArrayLike, angle_rad: float) -> Vec:
     """Rotation of ``angle_rad`` about the unit vector ``axis``."""
     ax = np.asarray(axis, dtype=float)
-    ax = ax / np.linalg.norm(ax)
+    ax = ax / norm(ax)
     h = 0.5 * angle_rad
     return np.concatenate([[np.cos(h)], np.sin(h) * ax])
 
@@ -110,4 +111,13 @@ def from_two_vectors(u: ArrayLike, v: ArrayLike) -> Vec | None:
     v0, v1, v2 = va.tolist()
     # u × v written out (the same products and differences as np.cross, without its overhead)
     q = np.array([1.0 + c, u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
-    return q / np.linalg.norm(q)
+    return q / norm(q)
+
+
+def norm(x: Vec) -> float:
+    """``np.linalg.norm`` of a float64 vector without its Python overhead: the same ``ravel``, dot product and
+    (correctly rounded) square root, so the same number; anything else goes to numpy."""
+    if type(x) is np.ndarray and x.ndim == 1 and x.dtype == np.float64:
+        y = x.ravel(order="K")
+        return math.sqrt(y.dot(y))
+    return float(np.linalg.norm(x))

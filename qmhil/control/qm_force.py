@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from qmhil.config import AgentGains, VehicleConfig
 from qmhil.model.qm import Decomposition, QMModel, build_qm_model, decompose
 from qmhil.model.rotors import RotorLayout, rotor_layout, thrust_to_command
-from qmhil.rotations import cross3, quat_to_rot, rot_to_quat, rot_to_rpy
+from qmhil.rotations import cross3, quat_to_rot, rot_to_quat, rot_to_rpy, vec_norm
 
 __all__ = [
     "Telemetry",
@@ -254,7 +254,7 @@ class QMForceController:
             return np.eye(3)
         if m == 2:
             u = cross3(B_th[:, 0], B_th[:, 1])
-            nu = float(np.linalg.norm(u))
+            nu = vec_norm(u)
             if nu > 1e-9:
                 u = u / nu
                 return np.outer(u, u)
@@ -263,18 +263,18 @@ class QMForceController:
         return np.eye(3) - qk @ qk.T
 
     def _attitude_from_thrust(self, tau_L_d: Arr, yaw_d: float) -> Arr:
-        n = float(np.linalg.norm(tau_L_d))
+        n = vec_norm(tau_L_d)
         b3 = -tau_L_d / n if n > 1e-6 else _E3.copy()
         if b3[2] < 1e-3:  # never point the thrust downward
             b3 = _E3.copy()
         tilt = math.acos(min(1.0, float(b3[2])))
         if tilt > self.gains.max_tilt_rad:
             h = np.array([b3[0], b3[1], 0.0])
-            h /= np.linalg.norm(h)
+            h /= vec_norm(h)
             b3 = math.sin(self.gains.max_tilt_rad) * h + math.cos(self.gains.max_tilt_rad) * _E3
         b1c = np.array([math.cos(yaw_d), math.sin(yaw_d), 0.0])
         b2 = cross3(b3, b1c)
-        b2 /= np.linalg.norm(b2)
+        b2 /= vec_norm(b2)
         b1 = cross3(b2, b3)
         return np.column_stack([b1, b2, b3])
 

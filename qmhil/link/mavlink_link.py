@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from qmhil.link.codec import CodecStats, MavCodec, SigningConfig, decode_param_value, encode_param_value, mavlink
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, describe_custom_mode, main_mode_of
+from qmhil.rotations import vec_norm
 
 __all__ = [
     "DEFAULT_TELEMETRY_HZ",
@@ -306,7 +307,7 @@ class AgentLink:
             return self._refuse("bad_shape")
         if not np.all(np.isfinite(q)):
             return self._refuse("nonfinite_quaternion")
-        n = float(np.linalg.norm(q))
+        n = vec_norm(q)
         if abs(n - 1.0) > self.config.quat_reject_tol:
             return self._refuse("nonunit_quaternion")
         q = q / n
@@ -568,8 +569,8 @@ class AgentLink:
         elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=float)
             w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
-            if np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and abs(np.linalg.norm(q) - 1.0) < 0.01:
-                self._q, self._omega, self._att_ns = q / np.linalg.norm(q), w, now_ns
+            if np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and abs(vec_norm(q) - 1.0) < 0.01:
+                self._q, self._omega, self._att_ns = q / vec_norm(q), w, now_ns
         elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p = np.array([msg.x, msg.y, msg.z], dtype=float)
             v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from qmhil.config import Scenario, VehicleConfig
 from qmhil.model.qm import BASE_JOINT, QMModel, build_qm_model
 from qmhil.model.rotors import RotorLayout, command_to_thrust, rotor_layout
-from qmhil.rotations import cross3, quat_mul, quat_to_rot, rot_to_quat
+from qmhil.rotations import cross3, quat_mul, quat_to_rot, rot_to_quat, vec_norm
 
 __all__ = [
     "Plant",
@@ -306,7 +306,7 @@ class Plant:
         if f_n <= 0.0:
             return ContactState(anchor_O, True, False, np.zeros(3), 0.0, 0.0, 0.0)
         f_t_vec = f_o - f_n * n_W
-        f_t = float(np.linalg.norm(f_t_vec))
+        f_t = vec_norm(f_t_vec)
         limit = self.mu * f_n
         slipping = False
         if f_t > limit:
@@ -343,7 +343,7 @@ class Plant:
                 d = p - c
                 cp = np.clip(d, -h, h)
                 gap = d - cp
-                dist = float(np.linalg.norm(gap))
+                dist = vec_norm(gap)
                 if dist > 1e-12:
                     pen = rad - dist
                     nrm = gap / dist
@@ -359,7 +359,7 @@ class Plant:
                 vn = float(v @ nrm)
                 fn = max(k * pen - dmp * vn, 0.0)
                 vt = v - vn * nrm
-                svt = float(np.linalg.norm(vt))
+                svt = vec_norm(vt)
                 ft = -mu * fn * vt / max(svt, _ENV_SLIP_VEL)
                 f = fn * nrm + ft
                 arm = r - rad * nrm
@@ -387,7 +387,7 @@ class Plant:
             if att is not None:
                 dth = z[att]
                 q_att = quat_mul(q_att, np.array([1.0, *(0.5 * dth)]))
-                q_att /= np.linalg.norm(q_att)
+                q_att /= vec_norm(q_att)
             out.append(VehicleSensors(
                 t_ns=s.t_ns,
                 q_WB=q_att,
@@ -494,7 +494,7 @@ def initial_configuration(v: VehicleConfig, qm: QMModel, target_W: Arr, normal_O
 
 def _quat_integrate(q: Arr, omega_B: Arr, dt: float) -> Arr:
     th = omega_B * dt
-    a = float(np.linalg.norm(th))
+    a = vec_norm(th)
     if not math.isfinite(a):  # a diverged simulation propagates NaN, it does not raise
         return np.full(4, math.nan)
     if a < 1e-12:
@@ -503,7 +503,7 @@ def _quat_integrate(q: Arr, omega_B: Arr, dt: float) -> Arr:
         s = math.sin(a / 2) / a
         dq = np.array([math.cos(a / 2), th[0] * s, th[1] * s, th[2] * s])
     out = quat_mul(q, dq)
-    return out / np.linalg.norm(out)
+    return out / vec_norm(out)
 
 
 def _object_inertia(shape: str, size: tuple[float, float, float], mass: float,

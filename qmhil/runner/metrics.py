@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from qmhil.rotations import vec_norm
+
 __all__ = [
     "MetricsAccumulator",
     "SETTLE_S",
@@ -81,7 +83,7 @@ class MetricsAccumulator:
         elif topic == "object/reference":
             if self._p_obj is not None:
                 self.t_pos.append(t_ns * 1e-9)
-                self.pos_err.append(float(np.linalg.norm(self._p_obj[1] - _arr(p["p_W"]))))
+                self.pos_err.append(vec_norm(self._p_obj[1] - _arr(p["p_W"])))
         elif topic == "supervisor/allocation":
             self.solve_us.append(_num(p.get("solve_us")))
             if not p["feasible"]:
@@ -144,9 +146,9 @@ class MetricsAccumulator:
         self.ensure_vehicles(i + 1)
         f_true = self._f_true[1][i]
         self.f_t[i].append(t_ns * 1e-9)
-        self.f_err[i].append(float(np.linalg.norm(f_true - _arr(p["f_d_W"]))))
-        self.est_err[i].append(float(np.linalg.norm(_arr(p["f_hat_W"]) - f_true)))
-        self.lpf_err[i].append(float(np.linalg.norm(_arr(p["f_lpf_W"]) - f_true)))
+        self.f_err[i].append(vec_norm(f_true - _arr(p["f_d_W"])))
+        self.est_err[i].append(vec_norm(_arr(p["f_hat_W"]) - f_true))
+        self.lpf_err[i].append(vec_norm(_arr(p["f_lpf_W"]) - f_true))
 
 
 # ---------------------------------------------------------------------------------------------- private
