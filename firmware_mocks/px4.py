@@ -811,7 +811,7 @@ class Px4Mock:
             if not np.all(np.isfinite(q)):
                 self._reject("nonfinite_quaternion", now_ns)
                 return
-            if abs(float(np.linalg.norm(q)) - 1.0) > 1e-3:
+            if abs(quat.norm(q) - 1.0) > 1e-3:
                 self._reject("nonunit_quaternion", now_ns)
                 return
             yaw_ff = float("nan")
@@ -820,7 +820,7 @@ class Px4Mock:
                 if not math.isfinite(yaw_ff):
                     self._reject("nonfinite_rate", now_ns)
                     return
-            sp = _Setpoint(now_ns, mask, thrust, q_sp=q / np.linalg.norm(q), yaw_rate_ff=yaw_ff)
+            sp = _Setpoint(now_ns, mask, thrust, q_sp=q / quat.norm(q), yaw_rate_ff=yaw_ff)
         elif not mask & (
             M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
         ):
@@ -949,8 +949,8 @@ class Px4Mock:
         hover = self._hold_params.hover_thrust_norm
         if e is None:
             return
-        still = abs(float(e.v_WB[2])) < 0.25 and float(np.linalg.norm(e.v_WB[:2])) < 0.5
-        still = still and float(np.linalg.norm(e.omega_B)) < 0.5
+        still = abs(float(e.v_WB[2])) < 0.25 and quat.norm(e.v_WB[:2]) < 0.5
+        still = still and quat.norm(e.omega_B) < 0.5
         # Ground contact: low thrust without falling, or (Land) commanding a descent that does not happen.
         descent_blocked = self.nav_state in _LAND_LIKE and abs(float(e.v_WB[2])) < 0.1
         contact = still and (thrust < 0.6 * hover or descent_blocked)
@@ -1000,8 +1000,9 @@ class Px4Mock:
         )
         self._ctrl_out = out
         self.counters.control_steps += 1
-        u = np.clip(np.nan_to_num(out.motor_commands_u, nan=0.0), 0.0, 1.0)
-        self._actuators = ActuatorControls(t_ns, tuple(float(x) for x in u), True, self._base_mode())
+        m = out.motor_commands_u
+        u = np.clip(np.where(np.isnan(m), 0.0, m), 0.0, 1.0)  # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did)
+        self._actuators = ActuatorControls(t_ns, tuple(u.tolist()), True, self._base_mode())
 
     def _current_setpoint(self, t_ns: int, e: VehicleEstimate) -> _Setpoint:
         if self.nav_state == NavState.OFFBOARD and self._offboard_sp is not None:
@@ -1167,7 +1168,7 @@ class Px4Mock:
             v = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
             accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) * (_G / 1000.0)
             prev = self._estimate
-            if np.all(np.isfinite(q)) and np.all(np.isfinite(p)) and np.all(np.isfinite(v)):
+            if np.isfinite(q).all() and np.isfinite(p).all() and np.isfinite(v).all():
                 p, v = self._fuse_position(t_ns, q, p, v, prev.accel_B if prev is not None else accel)
             self._estimate = VehicleEstimate(
                 t_ns=t_ns,
@@ -1184,8 +1185,8 @@ class Px4Mock:
                 updated = int(msg.fields_updated)
                 omega = np.array([msg.xgyro, msg.ygyro, msg.zgyro], dtype=float) if updated & 0x38 else e.omega_B
                 accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) if updated & 0x07 else e.accel_B
-                if np.all(np.isfinite(omega)) and np.all(np.isfinite(accel)):
-                    self._estimate = replace(e, t_ns=max(e.t_ns, t_ns), omega_B=omega, accel_B=accel)
+                if np.isfinite(omega).all() and np.isfinite(accel).all():
+                    self._estimate = VehicleEstimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel)
             self.tick(t_ns if now_ns is None else int(now_ns))
             self._send_actuators(int(msg.time_usec))
         elif mid == M.MAVLINK_MSG_ID_HIL_GPS:
@@ -1201,7 +1202,7 @@ class Px4Mock:
             return p_fix, v_fix
         _, p_hat, v_hat = nav
         a_W = quat.to_rotation_matrix(quat.normalize(q)) @ accel_B + np.array([0.0, 0.0, _G])
-        if not np.all(np.isfinite(a_W)):
+        if not np.isfinite(a_W).all():
             a_W = np.zeros(3)
         p_hat = p_hat + v_hat * dt + 0.5 * a_W * dt * dt
         v_hat = v_hat + a_W * dt

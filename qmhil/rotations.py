@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
     "cross3",
+    "vec_norm",
     "skew",
     "vee",
     "quat_to_rot",
@@ -28,6 +31,15 @@ def cross3(a: Vec, b: Vec) -> Vec:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
+def vec_norm(x: Vec) -> float:
+    """``np.linalg.norm`` of a float64 vector without its Python overhead: the same ``ravel``, dot product and
+    (correctly rounded) square root, so the same number; anything else goes to numpy."""
+    if type(x) is np.ndarray and x.ndim == 1 and x.dtype == np.float64:
+        y = x.ravel(order="K")
+        return math.sqrt(y.dot(y))
+    return float(np.linalg.norm(x))
+
+
 def skew(v: Vec) -> Vec:
     """Cross-product matrix: skew(a) @ b == a × b."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
@@ -40,7 +52,7 @@ def vee(m: Vec) -> Vec:
 
 def quat_to_rot(q: Vec) -> Vec:
     """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
+    w, x, y, z = _floats(q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -52,27 +64,28 @@ def quat_to_rot(q: Vec) -> Vec:
 
 def rot_to_quat(r: Vec) -> Vec:
     """Unit quaternion (w, x, y, z) with w ≥ 0 of a rotation matrix (Shepperd's method)."""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = _rows(r)  # Python floats: same arithmetic
+    tr = m00 + m11 + m22
     if tr > 0.0:
         s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s])
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = np.array([(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s])
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = np.array([(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s])
+        q = np.array([0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s])
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * np.sqrt(1.0 + m00 - m11 - m22)
+        q = np.array([(m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s])
+    elif m11 > m22:
+        s = 2.0 * np.sqrt(1.0 + m11 - m00 - m22)
+        q = np.array([(m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s])
     else:
-        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = np.array([(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s])
-    q = q / np.linalg.norm(q)
+        s = 2.0 * np.sqrt(1.0 + m22 - m00 - m11)
+        q = np.array([(m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s])
+    q = q / vec_norm(q)
     return q if q[0] >= 0.0 else -q
 
 
 def quat_mul(a: Vec, b: Vec) -> Vec:
     """Hamilton product a ⊗ b."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
+    aw, ax, ay, az = _floats(a)
+    bw, bx, by, bz = _floats(b)
     return np.array(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -84,7 +97,8 @@ def quat_mul(a: Vec, b: Vec) -> Vec:
 
 
 def quat_conj(q: Vec) -> Vec:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
+    w, x, y, z = _floats(q)
+    return np.array([w, -x, -y, -z])
 
 
 def rpy_to_rot(roll: float, pitch: float, yaw: float) -> Vec:
@@ -103,11 +117,23 @@ def rpy_to_rot(roll: float, pitch: float, yaw: float) -> Vec:
 
 def rot_to_rpy(r: Vec) -> Vec:
     """Roll, pitch, yaw (ZYX) of a rotation matrix."""
-    pitch = -np.arcsin(np.clip(r[2, 0], -1.0, 1.0))
-    roll = np.arctan2(r[2, 1], r[2, 2])
-    yaw = np.arctan2(r[1, 0], r[0, 0])
+    (r00, _, _), (r10, _, _), (r20, r21, r22) = _rows(r)
+    s = -1.0 if r20 < -1.0 else r20  # np.clip(r20, -1, 1), NaN kept
+    s = 1.0 if s > 1.0 else s
+    pitch = -np.arcsin(s)
+    roll = np.arctan2(r21, r22)
+    yaw = np.arctan2(r10, r00)
     return np.array([roll, pitch, yaw])
 
 
 def yaw_of(r: Vec) -> float:
     return float(np.arctan2(r[1, 0], r[0, 0]))
+
+
+def _floats(v: Vec) -> list[float]:
+    """The elements as Python floats: the same IEEE arithmetic as on numpy scalars, several times faster."""
+    return v.tolist() if isinstance(v, np.ndarray) else list(v)
+
+
+def _rows(r: Vec) -> list[list[float]]:
+    return r.tolist() if isinstance(r, np.ndarray) else [list(row) for row in r]

@@ -19,6 +19,7 @@ total thrust: ``T(t) = Σ_i F_i(u = t)``.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import overload
 
@@ -90,6 +91,12 @@ class RotorGeometry:
     def n_rotors(self) -> int:
         return len(self.rotors)
 
+    @functools.cached_property
+    def _mix_arrays(self) -> tuple[Vec, Vec, Vec]:
+        """(pseudo-inverse of the allocation matrix, per-rotor max thrust N, per-rotor curve fraction),
+        read-only, built once per geometry (mix runs at the control rate)."""
+        return _pinv(self), *_rotor_arrays(self)
+
     @property
     def max_thrusts_N(self) -> Vec:
         """Per-rotor maximum thrust, N."""
@@ -152,6 +159,11 @@ def command_to_thrust(u: float, max_thrust_N: float, curve_frac: float) -> float
 def command_to_thrust(u: NDArray[np.float64], max_thrust_N: ArrayLike, curve_frac: ArrayLike) -> Vec: ...
 def command_to_thrust(u, max_thrust_N, curve_frac):  # type: ignore[no-untyped-def]
     """Thrust (N) of a rotor at command u ∈ [0, 1] (clipped): F_max (a u² + (1 − a) u)."""
+    if type(u) is float and type(max_thrust_N) is float and type(curve_frac) is float:
+        # scalar fast path: the same operations on Python floats, clipped as np.clip clips (NaN kept)
+        uf = 0.0 if u < 0.0 else u
+        uf = 1.0 if uf > 1.0 else uf
+        return max_thrust_N * (curve_frac * uf * uf + (1.0 - curve_frac) * uf)
     uc = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
     a = np.asarray(curve_frac, dtype=float)
     out = np.asarray(max_thrust_N, dtype=float) * (a * uc * uc + (1.0 - a) * uc)
@@ -164,6 +176,10 @@ def thrust_to_command(thrust_N: float, max_thrust_N: float, curve_frac: float) -
 def thrust_to_command(thrust_N: NDArray[np.float64], max_thrust_N: ArrayLike, curve_frac: ArrayLike) -> Vec: ...
 def thrust_to_command(thrust_N, max_thrust_N, curve_frac):  # type: ignore[no-untyped-def]
     """Inverse thrust curve: command u ∈ [0, 1] giving ``thrust_N`` (clipped to [0, F_max])."""
+    if (type(thrust_N) is np.ndarray and type(max_thrust_N) is np.ndarray and type(curve_frac) is np.ndarray
+            and thrust_N.ndim == 1 and thrust_N.shape == max_thrust_N.shape == curve_frac.shape
+            and thrust_N.dtype == max_thrust_N.dtype == curve_frac.dtype == np.float64):
+        return _thrust_to_command_rotors(thrust_N, max_thrust_N, curve_frac)
     f = np.clip(np.asarray(thrust_N, dtype=float) / np.asarray(max_thrust_N, dtype=float), 0.0, 1.0)
     a = np.asarray(curve_frac, dtype=float)
     b = 1.0 - a
@@ -172,6 +188,23 @@ def thrust_to_command(thrust_N, max_thrust_N, curve_frac):  # type: ignore[no-un
     out = np.where(den > 0.0, 2.0 * f / np.where(den > 0.0, den, 1.0), 0.0)
     out = np.clip(out, 0.0, 1.0)
     return float(out) if np.ndim(out) == 0 else out
+
+
+def _thrust_to_command_rotors(thrust_N: Vec, max_thrust_N: Vec, curve_frac: Vec) -> Vec:
+    """:func:`thrust_to_command` for per-rotor float arrays (the mixer's call at the control rate): the same
+    operations on Python floats, each clip and ``np.where`` written out as numpy's array loops do them
+    (NaN passes, ``-0.0`` stays ``-0.0`` against a bound of 0)."""
+    out = []
+    for t, f_max, a in zip(thrust_N.tolist(), max_thrust_N.tolist(), curve_frac.tolist(), strict=True):
+        f = t / f_max
+        f = 0.0 if f < 0.0 else f
+        f = 1.0 if f > 1.0 else f
+        b = 1.0 - a
+        den = b + math.sqrt(b * b + 4.0 * a * f)
+        u = 2.0 * f / den if den > 0.0 else 0.0
+        u = 0.0 if u < 0.0 else u
+        out.append(1.0 if u > 1.0 else u)
+    return np.array(out)
 
 
 def thrust_norm_to_newtons(thrust_norm: float, geometry: RotorGeometry) -> float:
@@ -213,20 +246,18 @@ def mix(
     freeze its integrator. Non-finite inputs give zero thrust and ``saturated=True``.
     """
     tau = np.asarray(torque_B, dtype=float).reshape(3)
-    f_max = geometry.max_thrusts_N
+    b, f_max, curve = geometry._mix_arrays  # b: n × 4, columns: unit thrust, roll, pitch, yaw
     n = geometry.n_rotors
-    if not (np.isfinite(thrust_total_N) and np.all(np.isfinite(tau))):
+    if not (math.isfinite(thrust_total_N) and np.isfinite(tau).all()):
         zeros = np.zeros(n)
         return zeros, zeros.copy(), True
 
-    b = _pinv(geometry)  # n × 4, columns: unit thrust, roll, pitch, yaw
     b_t = b[:, 0]
     f_rp = b[:, 1:3] @ tau[:2]
     f_yaw = b[:, 3] * tau[2]
 
-    curve = np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors])
     exact = f_rp + float(thrust_total_N) * b_t + f_yaw
-    if thrust_total_N >= 0.0 and np.all(exact >= 0.0) and np.all(exact <= f_max):  # feasible: no priorities needed
+    if thrust_total_N >= 0.0 and (exact >= 0.0).all() and (exact <= f_max).all():  # feasible: no priorities needed
         return exact, thrust_to_command(exact, f_max, curve), False
 
     # 1. roll/pitch: largest s ∈ [0, 1] for which some collective c keeps s·f_rp + c·b_t in the box.
@@ -245,8 +276,18 @@ def mix(
 
     thrusts = np.clip(base + k * f_yaw, 0.0, f_max)
     saturated = bool(s < 1.0 - 1e-9 or abs(c - thrust_total_N) > 1e-9 * max(1.0, abs(thrust_total_N)) or k < 1.0 - 1e-9)
-    commands = thrust_to_command(thrusts, f_max, np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors]))
+    commands = thrust_to_command(thrusts, f_max, curve)
     return thrusts, commands, saturated
+
+
+@functools.lru_cache(maxsize=64)
+def _rotor_arrays(geometry: RotorGeometry) -> tuple[Vec, Vec]:
+    """(per-rotor maximum thrust N, per-rotor thrust-curve fraction), read-only, once per geometry."""
+    f_max = geometry.max_thrusts_N
+    curve = np.array([r.thrust_curve_quadratic_frac for r in geometry.rotors])
+    f_max.flags.writeable = False
+    curve.flags.writeable = False
+    return f_max, curve
 
 
 @functools.lru_cache(maxsize=64)

@@ -7,6 +7,8 @@ quaternion MAVLink calls "rotation from NED to body FRD" (the attitude of the bo
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -18,6 +20,7 @@ __all__ = [
     "from_euler_zyx",
     "from_two_vectors",
     "multiply",
+    "norm",
     "normalize",
     "to_rotation_matrix",
 ]
@@ -27,8 +30,8 @@ Vec = NDArray[np.float64]
 
 def multiply(a: ArrayLike, b: ArrayLike) -> Vec:
     """Hamilton product a ⊗ b."""
-    aw, ax, ay, az = np.asarray(a, dtype=float)
-    bw, bx, by, bz = np.asarray(b, dtype=float)
+    aw, ax, ay, az = np.asarray(a, dtype=float).tolist()  # Python floats: the same arithmetic, faster
+    bw, bx, by, bz = np.asarray(b, dtype=float).tolist()
     return np.array(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -41,15 +44,15 @@ def multiply(a: ArrayLike, b: ArrayLike) -> Vec:
 
 def conjugate(q: ArrayLike) -> Vec:
     """Conjugate (the inverse for a unit quaternion)."""
-    qa = np.asarray(q, dtype=float)
-    return np.array([qa[0], -qa[1], -qa[2], -qa[3]])
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    return np.array([w, -x, -y, -z])
 
 
 def normalize(q: ArrayLike) -> Vec:
     """Unit quaternion in the direction of ``q``; raises ValueError for a zero or non-finite input."""
     qa = np.asarray(q, dtype=float)
-    n = float(np.linalg.norm(qa))
-    if not np.isfinite(n) or n < 1e-12:
+    n = norm(qa)
+    if not math.isfinite(n) or n < 1e-12:
         raise ValueError(f"cannot normalise quaternion {qa!r}")
     return qa / n
 
@@ -62,7 +65,7 @@ def canonical(q: ArrayLike) -> Vec:
 
 def to_rotation_matrix(q: ArrayLike) -> Vec:
     """Rotation matrix R with v_W = R @ v_B for q = q_W_B (unit quaternion)."""
-    w, x, y, z = np.asarray(q, dtype=float)
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -75,7 +78,7 @@ def to_rotation_matrix(q: ArrayLike) -> Vec:
 def from_axis_angle(axis: ArrayLike, angle_rad: float) -> Vec:
     """Rotation of ``angle_rad`` about the unit vector ``axis``."""
     ax = np.asarray(axis, dtype=float)
-    ax = ax / np.linalg.norm(ax)
+    ax = ax / norm(ax)
     h = 0.5 * angle_rad
     return np.concatenate([[np.cos(h)], np.sin(h) * ax])
 
@@ -104,5 +107,17 @@ def from_two_vectors(u: ArrayLike, v: ArrayLike) -> Vec | None:
     c = float(ua @ va)
     if c < -1.0 + 1e-9:
         return None
-    q = np.concatenate([[1.0 + c], np.cross(ua, va)])
-    return q / np.linalg.norm(q)
+    u0, u1, u2 = ua.tolist()
+    v0, v1, v2 = va.tolist()
+    # u × v written out (the same products and differences as np.cross, without its overhead)
+    q = np.array([1.0 + c, u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0])
+    return q / norm(q)
+
+
+def norm(x: Vec) -> float:
+    """``np.linalg.norm`` of a float64 vector without its Python overhead: the same ``ravel``, dot product and
+    (correctly rounded) square root, so the same number; anything else goes to numpy."""
+    if type(x) is np.ndarray and x.ndim == 1 and x.dtype == np.float64:
+        y = x.ravel(order="K")
+        return math.sqrt(y.dot(y))
+    return float(np.linalg.norm(x))

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from qmhil.config import AgentGains, VehicleConfig
 from qmhil.model.qm import Decomposition, QMModel, build_qm_model, decompose
 from qmhil.model.rotors import RotorLayout, rotor_layout, thrust_to_command
-from qmhil.rotations import cross3, quat_to_rot, rot_to_quat, rot_to_rpy
+from qmhil.rotations import cross3, quat_to_rot, rot_to_quat, rot_to_rpy, vec_norm
 
 __all__ = [
     "Telemetry",
@@ -37,6 +37,8 @@ __all__ = [
 Arr = NDArray[np.float64]
 _E3 = np.array([0.0, 0.0, 1.0])
 _G_W = np.array([0.0, 0.0, 9.81])
+_I3 = np.eye(3)
+_I3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,7 @@ class QMForceController:
         self.thrust_max_N = 4.0 * self.rotors.max_thrust_N
         self.n_arm = self.qm.n_arm
         self._torque_limits = np.array([lk.torque_limit_Nm for lk in vehicle.links])
+        self._eye_arm = np.eye(self.n_arm)
         # σ_max: the best manipulability over a grid of arm postures (level base)
         self.sigma_max = self._sigma_max()
 
@@ -177,7 +180,7 @@ class QMForceController:
         n = sp.n_W
         if g.tangent_hold_per_s > 0.0:
             P_n = np.outer(n, n)
-            P_t = np.eye(3) - P_n
+            P_t = _I3 - P_n
         else:
             P_n, P_t = np.eye(3), np.zeros((3, 3))
         e_f_n = P_n @ e_f
@@ -234,7 +237,7 @@ class QMForceController:
         phi_ddot = st.phi_ddot + a_phi * ((phi_dot - st.phi_dot_prev) / dt - st.phi_ddot)
         rhs = a_E - B[:, :3] @ phi_ddot
         lam2 = 1e-4
-        theta_ddot = np.linalg.solve(B_th.T @ B_th + lam2 * np.eye(self.n_arm), B_th.T @ rhs)
+        theta_ddot = np.linalg.solve(B_th.T @ B_th + lam2 * self._eye_arm, B_th.T @ rhs)
         r_ddot = np.concatenate([phi_ddot, theta_ddot])
         f_E = B.T @ f_hat_W
         tau_E = d.M_E @ r_ddot + d.C_E_rdot - f_E
@@ -280,7 +283,7 @@ class QMForceController:
             return np.eye(3)
         if m == 2:
             u = cross3(B_th[:, 0], B_th[:, 1])
-            nu = float(np.linalg.norm(u))
+            nu = vec_norm(u)
             if nu > 1e-9:
                 u = u / nu
                 return np.outer(u, u)
@@ -289,18 +292,18 @@ class QMForceController:
         return np.eye(3) - qk @ qk.T
 
     def _attitude_from_thrust(self, tau_L_d: Arr, yaw_d: float) -> Arr:
-        n = float(np.linalg.norm(tau_L_d))
+        n = vec_norm(tau_L_d)
         b3 = -tau_L_d / n if n > 1e-6 else _E3.copy()
         if b3[2] < 1e-3:  # never point the thrust downward
             b3 = _E3.copy()
         tilt = math.acos(min(1.0, float(b3[2])))
         if tilt > self.gains.max_tilt_rad:
             h = np.array([b3[0], b3[1], 0.0])
-            h /= np.linalg.norm(h)
+            h /= vec_norm(h)
             b3 = math.sin(self.gains.max_tilt_rad) * h + math.cos(self.gains.max_tilt_rad) * _E3
         b1c = np.array([math.cos(yaw_d), math.sin(yaw_d), 0.0])
         b2 = cross3(b3, b1c)
-        b2 /= np.linalg.norm(b2)
+        b2 /= vec_norm(b2)
         b1 = cross3(b2, b3)
         return np.column_stack([b1, b2, b3])
 
