@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
+
+from firmware_mocks.core.quat import norm as _quat_norm
 
 __all__ = [
     "cross3",
@@ -31,13 +31,8 @@ def cross3(a: Vec, b: Vec) -> Vec:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
-def vec_norm(x: Vec) -> float:
-    """``np.linalg.norm`` of a float64 vector without its Python overhead: the same ``ravel``, dot product and
-    (correctly rounded) square root, so the same number; anything else goes to numpy."""
-    if type(x) is np.ndarray and x.ndim == 1 and x.dtype == np.float64:
-        y = x.ravel(order="K")
-        return math.sqrt(y.dot(y))
-    return float(np.linalg.norm(x))
+vec_norm = _quat_norm
+"""``np.linalg.norm`` of a float64 vector without its Python overhead (the mock core's, the same number)."""
 
 
 def skew(v: Vec) -> Vec:
