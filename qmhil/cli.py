@@ -41,6 +41,7 @@ def _git_revision() -> str:
 def run_main(scenario: str, out: str | None = None, duration_s: float | None = None, seed: int | None = None,
              overrides: dict[str, Any] | None = None, quiet: bool = False) -> int:
     """``qmhil run``: the whole team in one process on a simulated clock."""
+    import numpy as np
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -67,8 +68,11 @@ def run_main(scenario: str, out: str | None = None, duration_s: float | None = N
         TimeElapsedColumn(), console=err, disable=quiet or not err.is_terminal,
     ) as prog:
         task = prog.add_task(sc.name, total=total)
-        result = run_scenario(sc, duration_s=duration_s, progress=lambda t: prog.update(task, completed=t),
-                              sink=rec.write)
+        # a diverging loop overflows on its way to the runner's sanity check, which stops it with one line:
+        # numpy's overflow warnings on the way there are noise
+        with np.errstate(over="ignore", invalid="ignore"):
+            result = run_scenario(sc, duration_s=duration_s, progress=lambda t: prog.update(task, completed=t),
+                                  sink=rec.write)
         prog.update(task, completed=total)
         if result.autopilot_readback:
             rec.add_metadata("autopilot.readback", readback_metadata(result.autopilot_readback))

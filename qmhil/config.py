@@ -212,6 +212,11 @@ class AllocationConfig:
     pyramid_facets: int = _chk(8, lambda k: k >= 4, "an integer ≥ 4")
     fn_min_N: float = _chk(1.0, _nonneg, "a non-negative number")
     fn_max_N: float = _chk(30.0, _positive, "a positive number")
+    # ours: the yaw of the grasp geometry (contact points and normals) the allocation and the agents' setpoints
+    # use: the reference's ("reference") or the measured object's ("measured", the paper's). With "measured"
+    # every desired force turns with the object's yaw while the agents hold their end-effectors at the
+    # reference contact points, a torque along the turn (negative yaw stiffness ≈ Σ f_n r, see nodes/supervisor)
+    contact_yaw: Literal["reference", "measured"] = "reference"
 
 
 @dataclass(frozen=True)

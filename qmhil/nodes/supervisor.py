@@ -7,6 +7,7 @@ The same object runs in ``qmhil run`` (simulated clock) and in the ``qmhil super
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -74,6 +75,19 @@ def build_trajectory(tc: TrajectoryConfig, p0: Arr):  # -> Trajectory
                                plane=tc.plane, ramp_s=tc.ramp_s)
     pts = [(0.0, p0)] + [(w[0], p0 + np.asarray(w[1:], dtype=float)) for w in tc.waypoints]
     return make_trajectory("waypoints", points=pts)
+
+
+def _with_yaw_of(R: Arr, R_yaw: Arr) -> Arr:
+    """``R`` turned about the world vertical so that its yaw (ZYX) is ``R_yaw``'s; its tilt is kept.
+
+    The grasp geometry the team is commanded with (ours): the object's measured tilt, the reference's yaw.
+    The agents hold their end-effectors at the reference pose's contact points (tangential impedance), so a
+    desired force turned with the object's measured yaw would push along a line that misses the centre by
+    ≈ r·Δψ: a torque along the turn, Σ f_n·r·Δψ, that let the objects turn away in the grasp (fig5: 35–65°
+    over the run; fig4 and transport: a growing ~0.5 Hz yaw oscillation) until grasps slipped."""
+    dpsi = math.atan2(R_yaw[1, 0], R_yaw[0, 0]) - math.atan2(R[1, 0], R[0, 0])
+    c, s = math.cos(dpsi), math.sin(dpsi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
 
 
 def _plane_axis(plane: str) -> tuple[float, float, float]:
@@ -157,9 +171,11 @@ class SupervisorLogic:
         ref = self.trajectory(t_s)
         bstate, wrench = self.behavior.step(st.behavior, ref, obj, f_ext_W, self.dt_s)
         R_o = quat_to_rot(obj.q_W_O)
-        r = self.grasp_O @ R_o.T  # contact offsets in the world
+        R_d = quat_to_rot(ref.q_W_O)
+        R_g = _with_yaw_of(R_o, R_d) if self.sc.allocation.contact_yaw == "reference" else R_o
+        r = self.grasp_O @ R_g.T  # contact offsets in the world
         pts = obj.p_W + r
-        normals = self.normal_O @ R_o.T
+        normals = self.normal_O @ R_g.T
         res = self._allocate(wrench, pts, normals, obj.p_W, active)
         if res.feasible:
             forces = res.forces_W
@@ -167,7 +183,6 @@ class SupervisorLogic:
             forces = st.last_forces_O_W.copy()
             if active is not None:
                 forces[[i for i, a in enumerate(active) if not a]] = 0.0
-        R_d = quat_to_rot(ref.q_W_O)
         r_ref = self.grasp_O @ R_d.T
         # anchor of the agents' tangential impedance: the reference pose, but never more than
         # tangent_anchor_max_m from the measured object (an object blocked by the world must not be

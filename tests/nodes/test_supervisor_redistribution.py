@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from qmhil.config import load_scenario
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic
@@ -49,3 +50,15 @@ def test_a_single_vehicle_left_cannot_hold_the_object():
     assert not res.feasible and res.status == "infeasible"
     assert np.all(np.isfinite(res.forces_W))
     assert all(np.all(cmds[i].f_e_d_W == 0.0) for i in (1, 2))  # lost vehicles are asked for nothing
+
+
+def test_grasp_geometry_takes_the_reference_yaw_and_the_measured_tilt():
+    from qmhil.nodes.supervisor import _with_yaw_of
+    from qmhil.rotations import rot_to_rpy, rpy_to_rot
+
+    R = rpy_to_rot(0.1, -0.2, 0.7)
+    R_ref = rpy_to_rot(0.0, 0.0, -0.3)
+    G = _with_yaw_of(R, R_ref)
+    np.testing.assert_allclose(G @ G.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(G[2], R[2], atol=1e-12)  # the tilt (the body z-axis's world direction) is kept
+    assert rot_to_rpy(G)[2] == pytest.approx(-0.3, abs=1e-12)
