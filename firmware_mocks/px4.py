@@ -312,6 +312,11 @@ class Px4MockConfig:
     None: arm with a zero integrator, as PX4 does."""
 
 
+def _core_with_integrator(integrator: Any) -> ControllerState:
+    """A fresh flight-core state whose rate integrator holds ``integrator`` (rad/s², body FRD)."""
+    return ControllerState(attitude=AttitudeState(integrator=np.array(integrator, dtype=float).reshape(3)))
+
+
 # ------------------------------------------------------------------------------------------ setpoints
 @dataclass(frozen=True)
 class _Setpoint:
@@ -442,7 +447,7 @@ class Px4Mock:
         integ = np.asarray(integrator, dtype=float).reshape(3)
         if not np.all(np.isfinite(integ)):
             raise ValueError("preset_rate_integrator: non-finite integrator")
-        self._ctrl_state = ControllerState(attitude=AttitudeState(integrator=integ.copy()))
+        self._ctrl_state = _core_with_integrator(integ)
 
     def on_vehicle_state(self, state: VehicleStateLike) -> None:
         """Latest estimate from the plant (in-process path; HIL bytes go to ``receive_sim``)."""
@@ -881,8 +886,7 @@ class Px4Mock:
         self._armed_at_ns = now_ns
         self._was_airborne = False
         trim = self.config.bench_rate_integrator
-        self._ctrl_state = ControllerState() if trim is None else \
-            ControllerState(attitude=AttitudeState(integrator=np.asarray(trim, dtype=float).copy()))
+        self._ctrl_state = ControllerState() if trim is None else _core_with_integrator(trim)
         self._landed = True
         self._landed_since_ns = now_ns
         if self._estimate is not None:

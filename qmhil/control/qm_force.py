@@ -261,13 +261,9 @@ class QMForceController:
         δψ·(e_z × r_BE). δψ = k·(u·e_p) / (u·(e_z × r_BE)) lets it yield by k times its error along u,
         clipped to ``yaw_tangent_max_rad``.
         """
-        if B_th.shape[1] != 2:
+        u = self._arm_plane_normal(B_th)
+        if u is None:
             return 0.0
-        u = cross3(B_th[:, 0], B_th[:, 1])
-        nu = float(np.linalg.norm(u))
-        if nu < 1e-9:
-            return 0.0
-        u = u / nu
         lever = float(u @ cross3(_E3, r_BE_W))
         if abs(lever) < 0.05:
             return 0.0
@@ -276,17 +272,22 @@ class QMForceController:
         return float(np.clip(dpsi, -g.yaw_tangent_max_rad, g.yaw_tangent_max_rad))
 
     @staticmethod
+    def _arm_plane_normal(B_th: Arr) -> Arr | None:
+        """Unit normal of the plane a 2-joint arm's columns of B(r) span (None: not 2 joints, or singular)."""
+        if B_th.shape[1] != 2:
+            return None
+        u = cross3(B_th[:, 0], B_th[:, 1])
+        nu = vec_norm(u)
+        return u / nu if nu > 1e-9 else None
+
+    @staticmethod
     def _unactuated_projector(B_th: Arr) -> Arr:
         """Projector onto the world directions the arm's joint columns of B(r) do not span."""
         m = B_th.shape[1]
         if m == 0:
             return np.eye(3)
-        if m == 2:
-            u = cross3(B_th[:, 0], B_th[:, 1])
-            nu = vec_norm(u)
-            if nu > 1e-9:
-                u = u / nu
-                return np.outer(u, u)
+        if (u := QMForceController._arm_plane_normal(B_th)) is not None:
+            return np.outer(u, u)
         q, rr = np.linalg.qr(B_th)
         qk = q[:, np.abs(np.diag(rr)) > 1e-9]
         return np.eye(3) - qk @ qk.T

@@ -59,14 +59,13 @@ from qmhil.link.codec import MavCodec, mavlink
 from qmhil.link.mavlink_link import AgentLink, LinkState
 from qmhil.link.pipe import LoopbackLink
 from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
-from qmhil.nodes.autopilot import autopilot_params, hover_trim_integrator
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic, VehicleCommand
 from qmhil.plant import Plant, PlantState, VehicleSensors, state_is_sane
 from qmhil.procs.common import ParamReadback
 from qmhil.recording.topics import RunTopics
 from qmhil.runner.metrics import MetricsAccumulator
 from qmhil.sitl.hil import StreamFramer, hil_messages, motor_commands
-from qmhil.sitl.px4_sitl import mock_config
+from qmhil.sitl.px4_sitl import bench_trim, mock_config
 
 __all__ = ["MAX_PREROLL_S", "TELEMETRY_TTL_S", "RunResult", "VehicleWires", "run_scenario"]
 
@@ -87,9 +86,9 @@ class RunResult:
     links: list[dict[str, Any]] = field(default_factory=list)
     """Per vehicle: link state and counters, the mock's mode and counters (not part of ``summary.json``)."""
     diverged_at_s: float | None = None
+    """Scenario time at which the plant state went non-finite or unbounded; the run stopped there."""
     autopilot_readback: dict[int, AutopilotParams] = field(default_factory=dict)
     """Per vehicle: the autopilot parameters its agent read back over MAVLink during the pre-roll."""
-    """Scenario time at which the plant state went non-finite or unbounded; the run stopped there."""
 
 
 @dataclass
@@ -182,9 +181,7 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     metrics = MetricsAccumulator(n)
     topics = RunTopics(plant, sink, metrics)
     # each mock arms with its trimmed hover's rate integrator (the SITL mocks too: a test-bench condition)
-    wires = [vehicle_wires(sc, i, hover_trim_integrator(autopilot_params(sc, i), plant.vehicles[i].qm,
-                                                        ps.vehicles[i].q, ps.contacts[i].f_e_W))
-             for i in range(n)]
+    wires = [vehicle_wires(sc, i, bench_trim(sc, i, plant, ps)) for i in range(n)]
     for i, w in enumerate(wires):
         w.link.tap = topics.mavlink_tap(i)  # every MAVLink message both ways, recorded (with a sink)
     wall_pre0 = time.perf_counter()

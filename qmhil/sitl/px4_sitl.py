@@ -18,14 +18,17 @@ import socket
 import sys
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from firmware_mocks.px4 import Px4Mock, Px4MockConfig
 from qmhil.config import ConfigError, Scenario, load_scenario
 from qmhil.nodes.autopilot import autopilot_params, hover_trim_integrator
 from qmhil.procs.common import emit_stats, log, stop_on_signals
 
-__all__ = ["cli", "main", "mock_config"]
+if TYPE_CHECKING:
+    from qmhil.plant import Plant, PlantState
+
+__all__ = ["bench_trim", "cli", "main", "mock_config"]
 
 _GCS_LOCAL_BASE = 18570
 
@@ -45,14 +48,17 @@ def mock_config(sc: Scenario, instance: int, *,
                          endpoints=("api", "gcs"), bench_rate_integrator=bench_rate_integrator)  # fmt: skip
 
 
-def bench_trim(sc: Scenario, instance: int) -> tuple[float, float, float]:
+def bench_trim(sc: Scenario, instance: int, plant: Plant | None = None, ps: PlantState | None = None
+               ) -> tuple[float, float, float]:
     """The rate integrator of vehicle ``instance``'s trimmed hover at the scenario's initial condition (the
-    team grasping the object at rest, preloaded), which the runs start from in process and in SITL."""
-    from qmhil.plant import Plant
-    from qmhil.procs.plant import initial_plant_state
+    team grasping the object at rest, preloaded), which the runs start from in process and in SITL.
+    ``plant`` and its initial state ``ps``: the caller's, if it has them (built here otherwise)."""
+    if plant is None or ps is None:
+        from qmhil.plant import Plant
+        from qmhil.procs.plant import initial_plant_state
 
-    plant = Plant(sc)
-    ps = initial_plant_state(sc, plant)
+        plant = Plant(sc)
+        ps = initial_plant_state(sc, plant)
     return hover_trim_integrator(autopilot_params(sc, instance), plant.vehicles[instance].qm,
                                  ps.vehicles[instance].q, ps.contacts[instance].f_e_W)
 
