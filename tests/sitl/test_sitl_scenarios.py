@@ -1,8 +1,9 @@
 """Whole scenarios in SITL (separate OS processes on loopback Zenoh, UDP and TCP) against the in-process run of
-the same scenario and seed: every child exits 0 and no contact is lost (fig5 and transport), tracking within
-1.5x + 1 cm and each vehicle's settled force error within 1.5x + 0.1 N (fig5); and the team's
-children stopping on their own when the orchestrator is killed. Slip events
-are reported in both summaries, not asserted (they are not zero yet; see the issue note)."""
+the same scenario and seed: every child exits 0, no contact is lost, tracking within 1.5x + 1 cm and each
+vehicle's settled force error within 1.5x + 0.1 N (fig5 and transport); and the team's children stopping on
+their own when the orchestrator is killed. fig5 in SITL does not slip; transport's slips are reported, not
+asserted (0 in three SITL runs and 1 in a fourth: its friction margin in SITL is only 0.06-0.12 N; see the
+issue note)."""
 
 from __future__ import annotations
 
@@ -41,20 +42,20 @@ def _sitl(scenario: Path, out: Path) -> dict[str, Any]:
         kill_all(proc, out)
 
 
-# transport: the whole run in SITL must complete with every grasp held (it used to diverge at the set-down),
-# but its tracking is not asserted against the in-process run: its sphere has a barely damped ~0.5 Hz yaw mode
-# in the grasp (±20–50°) after the lift, and whether it grows depends on the run (SITL is not bit-repeatable):
-# 1.7–1.9 cm in four runs, 6.0 cm with 31 slips in one (in process 1.8 cm); see the issue note.
-@pytest.mark.parametrize(("name", "match_inprocess"), [("paper_fig5", True), ("transport", False)])
-def test_scenario_in_sitl_matches_inprocess(name: str, match_inprocess: bool, tmp_path: Path) -> None:
+# transport: before the reference-yaw grasp geometry its sphere's ~0.5 Hz yaw mode grew in some SITL runs
+# (6.0 cm and 31 slips in one CI run); since, four runs measured 1.62-1.79 cm against 1.67 cm in process.
+# fig5: with its 2 N grip before the mass step, three SITL runs kept a friction margin of 0.28-0.30 N
+# (in process 0.26-0.33 N); with the 1 N grip SITL runs slipped once just after the step.
+@pytest.mark.parametrize(("name", "no_slips"), [("paper_fig5", True), ("transport", False)])
+def test_scenario_in_sitl_matches_inprocess(name: str, no_slips: bool, tmp_path: Path) -> None:
     scenario = ROOT / "configs" / f"{name}.toml"
     sitl = _sitl(scenario, tmp_path)
     for p in sitl["sitl"]["processes"].values():
         assert p["exit_code"] == 0, p
     assert sitl["duration_s"] == pytest.approx(load_scenario(scenario).duration_s, abs=0.02)
     assert sitl["contact_losses"] == 0
-    if not match_inprocess:
-        return
+    if no_slips:
+        assert sitl["slip_events"] == 0, sitl["min_friction_margin"]
     ip = run_scenario(load_scenario(scenario)).summary
     assert sitl["object_pos_err_rms_m"] <= 1.5 * ip["object_pos_err_rms_m"] + 0.01, (sitl["object_pos_err_rms_m"],
                                                                                       ip["object_pos_err_rms_m"])
