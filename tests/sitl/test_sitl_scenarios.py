@@ -1,9 +1,7 @@
 """Whole scenarios in SITL (separate OS processes on loopback Zenoh, UDP and TCP) against the in-process run of
-the same scenario and seed: every child exits 0, no contact is lost, tracking within 1.5x + 1 cm and each
+the same scenario and seed: every child exits 0, no grasp slips or opens, tracking within 1.5x + 1 cm and each
 vehicle's settled force error within 1.5x + 0.1 N (fig5 and transport); and the team's children stopping on
-their own when the orchestrator is killed. fig5 in SITL does not slip; transport's slips are reported, not
-asserted (0 in three SITL runs and 1 in a fourth: its friction margin in SITL is only 0.06-0.12 N; see the
-issue note)."""
+their own when the orchestrator is killed."""
 
 from __future__ import annotations
 
@@ -42,20 +40,19 @@ def _sitl(scenario: Path, out: Path) -> dict[str, Any]:
         kill_all(proc, out)
 
 
-# transport: before the reference-yaw grasp geometry its sphere's ~0.5 Hz yaw mode grew in some SITL runs
-# (6.0 cm and 31 slips in one CI run); since, four runs measured 1.62-1.79 cm against 1.67 cm in process.
-# fig5: with its 2 N grip before the mass step, three SITL runs kept a friction margin of 0.28-0.30 N
-# (in process 0.26-0.33 N); with the 1 N grip SITL runs slipped once just after the step.
-@pytest.mark.parametrize(("name", "no_slips"), [("paper_fig5", True), ("transport", False)])
-def test_scenario_in_sitl_matches_inprocess(name: str, no_slips: bool, tmp_path: Path) -> None:
+# The friction margins the SITL runs kept: fig5 (2 N grip before its mass step) 0.28-0.30 N in three runs (in
+# process 0.26-0.33 N; with a 1 N grip SITL runs slipped once just after the step); transport (the paper's arm,
+# 2.2 N grip) 0.87 N in three runs, one of them through the MAVSDK backend (in process 0.85-0.89 N; with the
+# light arm its yaw mode was barely stable, 0.06-0.12 N, and SITL runs slipped 0-31 times).
+@pytest.mark.parametrize("name", ["paper_fig5", "transport"])
+def test_scenario_in_sitl_matches_inprocess(name: str, tmp_path: Path) -> None:
     scenario = ROOT / "configs" / f"{name}.toml"
     sitl = _sitl(scenario, tmp_path)
     for p in sitl["sitl"]["processes"].values():
         assert p["exit_code"] == 0, p
     assert sitl["duration_s"] == pytest.approx(load_scenario(scenario).duration_s, abs=0.02)
     assert sitl["contact_losses"] == 0
-    if no_slips:
-        assert sitl["slip_events"] == 0, sitl["min_friction_margin"]
+    assert sitl["slip_events"] == 0, sitl["min_friction_margin"]
     ip = run_scenario(load_scenario(scenario)).summary
     assert sitl["object_pos_err_rms_m"] <= 1.5 * ip["object_pos_err_rms_m"] + 0.01, (sitl["object_pos_err_rms_m"],
                                                                                       ip["object_pos_err_rms_m"])
