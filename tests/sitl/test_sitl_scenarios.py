@@ -47,13 +47,14 @@ def _sitl(scenario: Path, out: Path) -> dict[str, Any]:
 @pytest.mark.parametrize("name", ["paper_fig5", "transport"])
 def test_scenario_in_sitl_matches_inprocess(name: str, tmp_path: Path) -> None:
     scenario = ROOT / "configs" / f"{name}.toml"
+    sc = load_scenario(scenario)
     sitl = _sitl(scenario, tmp_path)
     for p in sitl["sitl"]["processes"].values():
         assert p["exit_code"] == 0, p
-    assert sitl["duration_s"] == pytest.approx(load_scenario(scenario).duration_s, abs=0.02)
+    assert sitl["duration_s"] == pytest.approx(sc.duration_s, abs=0.02)
     assert sitl["contact_losses"] == 0
     assert sitl["slip_events"] == 0, sitl["min_friction_margin"]
-    ip = run_scenario(load_scenario(scenario)).summary
+    ip = run_scenario(sc).summary
     assert sitl["object_pos_err_rms_m"] <= 1.5 * ip["object_pos_err_rms_m"] + 0.01, (sitl["object_pos_err_rms_m"],
                                                                                       ip["object_pos_err_rms_m"])
     # the same force control on the same wires: the settled contact-force error as in process (it was ~2x
