@@ -14,7 +14,8 @@ Sensors are read with :meth:`Plant.sense` using the caller's seeded ``numpy.rand
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -22,8 +23,8 @@ from numpy.typing import NDArray
 
 from qmhil.config import Scenario, VehicleConfig
 from qmhil.model.qm import BASE_JOINT, QMModel, build_qm_model
-from qmhil.model.rotors import RotorLayout, command_to_thrust, rotor_layout
-from qmhil.rotations import cross3, quat_mul, quat_to_rot, rot_to_quat, vec_norm
+from qmhil.model.rotors import RotorLayout, rotor_layout
+from qmhil.plant import _kernels as _k
 
 __all__ = [
     "Plant",
@@ -39,10 +40,6 @@ __all__ = [
 ]
 
 Arr = NDArray[np.float64]
-
-_JOINT_LIMIT_STIFFNESS = 200.0  # N·m/rad beyond a joint limit
-_JOINT_LIMIT_DAMPING = 5.0
-_ENV_SLIP_VEL = 0.005  # m/s, regularisation of environment Coulomb friction
 
 
 @dataclass(frozen=True)
@@ -118,8 +115,7 @@ class _Vehicle:
     rotors: RotorLayout
     grasp_O: Arr
     normal_O: Arr
-    fext: pin.StdVec_Force = field(repr=False)
-    # per-link constants of the joint-torque model, as Python floats (the loop runs every step)
+    # per-link constants of the joint-torque model, as Python floats
     links: tuple[tuple[float, float, float, float], ...] = ()  # (torque limit, viscous, lower, upper)
     lag_alpha: float = 0.0  # motor lag factor 1 − exp(−dt/τ) at the plant rate
 
@@ -135,19 +131,16 @@ class Plant:
         for v in scenario.vehicles:
             qm = build_qm_model(v)
             n = np.asarray(v.grasp_normal_O, dtype=float)
-            fext = pin.StdVec_Force()
-            for _ in range(qm.model.njoints):
-                fext.append(pin.Force.Zero())
             lay = rotor_layout(v.rotors)
             links = tuple((float(lk.torque_limit_Nm), float(lk.viscous_friction_Nms), float(lk.lower_rad),
                            float(lk.upper_rad)) for lk in v.links)
             alpha = 1.0 - math.exp(-self.dt_s / lay.time_constant_s)
-            vs.append(_Vehicle(v, qm, lay, np.asarray(v.grasp_point_O_m, float), n / np.linalg.norm(n), fext,
-                               links, alpha))
+            vs.append(_Vehicle(v, qm, lay, np.asarray(v.grasp_point_O_m, float), n / np.linalg.norm(n), links,
+                               alpha))
         self.vehicles: tuple[_Vehicle, ...] = tuple(vs)
         o = scenario.object
         self.object_inertia = _object_inertia(o.shape, o.size_m, o.mass_kg, o.inertia_kgm2)
-        self.object_inertia_inv = np.linalg.inv(self.object_inertia)
+        self.object_inertia_inv = np.asarray(np.linalg.inv(self.object_inertia), dtype=np.float64)
         self.k_o = o.contact_stiffness_N_per_m
         self.d_o = o.contact_damping_Ns_per_m
         self.mu = o.mu
@@ -155,6 +148,10 @@ class Plant:
         self._env_radius = o.size_m[0] if o.shape == "sphere" else 0.0
         self._gravity = np.array([0.0, 0.0, 9.81])
         self._noise = self._noise_layout()
+        self._team = _Team(self.vehicles)
+        self._lay = _Layout(self.vehicles, self._team)
+        self._params = self._kernel_params()
+        self._last: tuple[PlantState | None, Arr] = (None, np.empty(0))  # the last step's output and its block
 
     # ------------------------------------------------------------------------------------- initial
     def initial_state(self, preload_forces_O: Arr | None = None) -> PlantState:
@@ -179,8 +176,10 @@ class Plant:
 
     # ------------------------------------------------------------------------------------- step
     def step(self, s: PlantState, motor_cmd: Arr, joint_torque: Arr) -> PlantState:
-        """Advance one plant period. ``motor_cmd`` (N×4) in [0, 1], ``joint_torque`` (N×m) N·m."""
-        dt = self.dt_s
+        """Advance one plant period. ``motor_cmd`` (N×4) in [0, 1], ``joint_torque`` (N×m) N·m.
+
+        One forward kinematics of the team, the compiled contact/object/environment/actuator arithmetic
+        (:func:`qmhil.plant._kernels.step_inputs`), then RK4 of the vehicles with four ABA calls."""
         obj = s.object
         mass = obj.mass_kg
         faults_applied = s.faults_applied
@@ -189,220 +188,138 @@ class Plant:
             if k >= faults_applied and f.kind == "add_mass" and t_next >= round(f.t_s * 1e9):
                 mass += f.mass_kg
                 faults_applied = k + 1
-        R_o = quat_to_rot(obj.q_WO)
-        omega_W = R_o @ obj.omega_O
-        f_obj = np.zeros(3)
-        tau_obj = np.zeros(3)
-        new_contacts = []
-        slip_events, losses = s.slip_events, s.contact_losses
-        ee = []
-        for veh, vs in zip(self.vehicles, s.vehicles, strict=True):
-            model, data = veh.qm.model, veh.qm.data
-            pin.forwardKinematics(model, data, vs.q, vs.v)
-            pin.updateFramePlacement(model, data, veh.qm.ee_frame)
-            p_e = np.array(data.oMf[veh.qm.ee_frame].translation)
-            v_e = np.array(pin.getFrameVelocity(model, data, veh.qm.ee_frame,
-                                                pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).linear)
-            ee.append((p_e, v_e))
-        for i, (veh, c) in enumerate(zip(self.vehicles, s.contacts, strict=True)):
-            p_e, v_e = ee[i]
-            c_new = self._grasp_contact(c, veh.normal_O, p_e, v_e, obj.p_W, obj.v_W, R_o, omega_W)
-            if c.engaged and not c_new.engaged:
-                losses += 1
-            if c_new.slipping and not c.slipping:
-                slip_events += 1
-            new_contacts.append(c_new)
-            f_o = -c_new.f_e_W
-            r = R_o @ c_new.anchor_O
-            f_obj += f_o
-            tau_obj += cross3(r, f_o)
-        f_env, tau_env, in_env = self._environment(obj.p_W, obj.v_W, R_o, omega_W)
-        # object: semi-implicit Euler
-        a_o = self._gravity + (f_obj + f_env) / mass
-        v_o = obj.v_W + a_o * dt
-        p_o = obj.p_W + v_o * dt
-        tau_B = R_o.T @ (tau_obj + tau_env)
-        I_o = self.object_inertia
-        w = obj.omega_O
-        w_dot = self.object_inertia_inv @ (tau_B - cross3(w, I_o @ w))
-        w_new = w + w_dot * dt
-        q_o = _quat_integrate(obj.q_WO, w_new, dt)
-        new_obj = ObjectState(p_o, v_o, q_o, w_new, mass, a_o)
-        # vehicles
-        new_vehicles = []
-        for i, (veh, vs) in enumerate(zip(self.vehicles, s.vehicles, strict=True)):
-            new_vehicles.append(
-                self._vehicle_step(veh, vs, motor_cmd[i], joint_torque[i], new_contacts[i].f_e_W, ee[i][0])
-            )
-        return PlantState(t_next, tuple(new_vehicles), new_obj, tuple(new_contacts), f_env + 0.0,
-                          in_env, slip_events, losses, faults_applied)
+        motor = np.asarray(motor_cmd, dtype=np.float64)
+        torque = np.asarray(joint_torque, dtype=np.float64)
+        lay, tm = self._lay, self._team
+        if motor.ndim != 2 or motor.shape[0] < lay.n or motor.shape[1] < 4 or torque.ndim != 2 \
+                or torque.shape[0] < lay.n or torque.shape[1] < lay.max_arm:
+            raise ValueError(f"motor_cmd {motor.shape} / joint_torque {torque.shape}: expected "
+                             f"({lay.n}, 4) / ({lay.n}, {lay.max_arm})")
+        x = self._pack(s)
+        out = np.empty(lay.size)
+        model, data, fext, tau, work = tm.model, tm.data, tm.fext, tm.tau, tm.work
+        q0, v0 = x[lay.q], x[lay.v]
+        pin.forwardKinematics(model, data, q0, v0)
+        pin.updateFramePlacements(model, data)
+        p = self._params
+        _k.step_inputs(x, out, lay.offsets, mass, self._gravity, motor, torque, p.glob, p.vf, p.vi,
+                       self.object_inertia, self.object_inertia_inv, p.points_O, p.blocks, tm.oMi, tm.oMf, tm.vel,
+                       tm.fext_rows, tau)
+        # RK4 with the inputs held over the period (pin.aba returns a new array each call)
+        aba, rk, dt, wq, wv = pin.aba, _k.rk4_stage, self.dt_s, tm.work_q, tm.work_v
+        rk(1, aba(model, data, q0, v0, tau, fext), x, work, out, lay.offsets, dt)
+        rk(2, aba(model, data, wq[0], wv[0], tau, fext), x, work, out, lay.offsets, dt)
+        rk(3, aba(model, data, wq[1], wv[1], tau, fext), x, work, out, lay.offsets, dt)
+        rk(4, aba(model, data, wq[2], wv[2], tau, fext), x, work, out, lay.offsets, dt)
+        return self._unpack(out, t_next, mass, s, faults_applied)
 
-    def _vehicle_step(self, veh: _Vehicle, vs: VehicleState, u: Arr, tau_arm: Arr, f_e_W: Arr,
-                      p_e: Arr) -> VehicleState:
-        dt = self.dt_s
-        model, data = veh.qm.model, veh.qm.data
-        lay = veh.rotors
-        target = command_to_thrust(np.where(np.isfinite(u), u, 0.0), lay)
-        thrust = vs.rotor_thrust_N + veh.lag_alpha * (target - vs.rotor_thrust_N)
-        w = lay.wrench(thrust)
-        fext = veh.fext
-        fext[BASE_JOINT] = pin.Force(np.array([0.0, 0.0, -w[0]]), w[1:4].copy())
-        j = veh.qm.ee_joint
-        oMj = data.oMi[j]
-        R_j = oMj.rotation
-        f_loc = R_j.T @ f_e_W
-        r_loc = R_j.T @ (p_e - oMj.translation)
-        fext[j] = pin.Force(f_loc, cross3(r_loc, f_loc))
-        tau = np.zeros(model.nv)
-        theta = vs.q[6:].tolist()
-        theta_dot = vs.v[6:].tolist()
-        tau_in = tau_arm.tolist()
-        for k, (lim, visc, lower, upper) in enumerate(veh.links):
-            t_in = tau_in[k]
-            t_k = min(max(t_in, -lim), lim) if math.isfinite(t_in) else 0.0
-            t_k -= visc * theta_dot[k]
-            if theta[k] > upper:
-                t_k -= _JOINT_LIMIT_STIFFNESS * (theta[k] - upper) + _JOINT_LIMIT_DAMPING * theta_dot[k]
-            elif theta[k] < lower:
-                t_k -= _JOINT_LIMIT_STIFFNESS * (theta[k] - lower) + _JOINT_LIMIT_DAMPING * theta_dot[k]
-            tau[6 + k] = t_k
-        # RK4 with the inputs held over the period; every joint here is a vector-space joint
-        # (translation, ZYX angles, revolute), so q integrates as q + v dt. (pin.aba returns a new
-        # array each call, so its results are kept without copying.)
-        aba = pin.aba
-        half = 0.5 * dt
-        q0, v0 = vs.q, vs.v
-        a1 = aba(model, data, q0, v0, tau, fext)
-        v2 = v0 + half * a1
-        a2 = aba(model, data, q0 + half * v0, v2, tau, fext)
-        v3 = v0 + half * a2
-        a3 = aba(model, data, q0 + half * v2, v3, tau, fext)
-        v4 = v0 + dt * a3
-        a4 = aba(model, data, q0 + dt * v3, v4, tau, fext)
-        sixth = dt / 6.0
-        q_new = q0 + sixth * (v0 + 2.0 * v2 + 2.0 * v3 + v4)
-        v_new = v0 + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        return VehicleState(q_new, v_new, thrust, a1)
+    def _pack(self, s: PlantState) -> Arr:
+        """The state block of ``s`` (:class:`_Layout`): the previous step's output block when ``s`` is that
+        step's state (its arrays are views of the block), otherwise gathered from ``s``."""
+        last, block = self._last
+        if s is last:
+            return block
+        lay = self._lay
+        vs, cs, o = s.vehicles, s.contacts, s.object
+        if len(vs) != lay.n or len(cs) != lay.n:
+            raise ValueError(f"state has {len(vs)} vehicles / {len(cs)} contacts, the plant {lay.n}")
+        scal = [c.f_n_N for c in cs] + [c.f_t_N for c in cs] + [c.margin_N for c in cs]
+        scal += [float(c.engaged) for c in cs] + [float(c.slipping) for c in cs]
+        scal += [float(s.env_in_contact), 0.0, 0.0]
+        parts = [v.q for v in vs] + [v.v for v in vs] + [v.a for v in vs] + [v.rotor_thrust_N for v in vs]
+        parts += [c.anchor_O for c in cs] + [c.f_e_W for c in cs]
+        parts += [o.p_W, o.v_W, o.q_WO, o.omega_O, o.a_W, s.f_env_W, np.asarray(scal)]
+        x = np.concatenate(parts, dtype=np.float64)
+        if x.shape != (lay.size,):
+            raise ValueError(f"state arrays have {x.size} elements, the plant's layout {lay.size}")
+        return x
+
+    def _unpack(self, out: Arr, t_ns: int, mass: float, s: PlantState, faults_applied: int) -> PlantState:
+        """The PlantState whose arrays are views of the block ``out``."""
+        lay = self._lay
+        sc = out[lay.scalars].tolist()
+        n = lay.n
+        vehicles = [VehicleState(out[q], out[v], out[t], out[a]) for q, v, t, a in lay.vehicle_slices]
+        contacts = [ContactState(out[an], sc[3 * n + i] != 0.0, sc[4 * n + i] != 0.0, out[fe], sc[i], sc[n + i],
+                                 sc[2 * n + i]) for i, (an, fe) in enumerate(lay.contact_slices)]
+        po, vo, qo, wo, ao = lay.object_slices
+        new_obj = ObjectState(out[po], out[vo], out[qo], out[wo], mass, out[ao])
+        ps = PlantState(t_ns, tuple(vehicles), new_obj, tuple(contacts), out[lay.f_env], sc[5 * n] != 0.0,
+                        s.slip_events + int(sc[5 * n + 1]), s.contact_losses + int(sc[5 * n + 2]), faults_applied)
+        self._last = (ps, out)
+        return ps
 
     def _grasp_contact(self, c: ContactState, n_O: Arr, p_e: Arr, v_e: Arr, p_o: Arr, v_o: Arr, R_o: Arr,
                        omega_W: Arr) -> ContactState:
-        """Unilateral stiffness contact with Coulomb stick/slip at one grasp."""
-        n_W = R_o @ n_O
-        anchor_O = c.anchor_O
-        r = R_o @ anchor_O
-        p_a = p_o + r
-        v_a = v_o + cross3(omega_W, r)
-        delta = p_e - p_a  # end-effector position relative to the undeformed contact point
-        depth = float(delta @ n_W)  # > 0: pressed into the object
-        if depth <= 0.0:
-            return ContactState(anchor_O, False, False, np.zeros(3), 0.0, 0.0, 0.0)
-        if not c.engaged:  # (re)touch: the anchor is where the end-effector meets the surface
-            delta_t = delta - depth * n_W
-            anchor_O = R_o.T @ (r + delta_t)
-            delta = depth * n_W
-        ddot = v_e - v_a
-        f_o = self.k_o * delta + self.d_o * ddot  # force on the object
-        f_n = float(f_o @ n_W)
-        if f_n <= 0.0:
-            return ContactState(anchor_O, True, False, np.zeros(3), 0.0, 0.0, 0.0)
-        f_t_vec = f_o - f_n * n_W
-        f_t = vec_norm(f_t_vec)
-        limit = self.mu * f_n
-        slipping = False
-        if f_t > limit:
-            slipping = True
-            # slide the anchor so the spring's tangential force sits on the cone boundary
-            delta_t = delta - float(delta @ n_W) * n_W
-            dir_t = f_t_vec / f_t
-            new_delta_t = dir_t * (limit / self.k_o)
-            anchor_O = anchor_O + R_o.T @ (delta_t - new_delta_t)
-            f_t_vec = dir_t * limit
-            f_t = limit
-            f_o = f_n * n_W + f_t_vec
-        return ContactState(anchor_O, True, slipping, -f_o, f_n, f_t, limit - f_t)
+        """Unilateral stiffness contact with Coulomb stick/slip at one grasp (the step's compiled kernel)."""
+        anchor, f_e, scal = np.empty(3), np.empty(3), np.empty(3)
+        f64 = np.float64
+        engaged, slipping = _k.grasp_contact(
+            bool(c.engaged), np.asarray(c.anchor_O, f64), np.asarray(n_O, f64), np.asarray(p_e, f64),
+            np.asarray(v_e, f64), np.asarray(p_o, f64), np.asarray(v_o, f64), np.ascontiguousarray(R_o, f64),
+            np.asarray(omega_W, f64), float(self.k_o), float(self.d_o), float(self.mu), anchor, f_e, scal)
+        f_n, f_t, margin = scal.tolist()
+        return ContactState(anchor, bool(engaged), bool(slipping), f_e, f_n, f_t, margin)
 
     def _environment(self, p_o: Arr, v_o: Arr, R_o: Arr, omega_W: Arr) -> tuple[Arr, Arr, bool]:
+        """Total environment force on the object (world), its torque about the object's origin, touching."""
+        f64 = np.float64
+        out = np.empty(6)
+        p = self._params
+        touching = _k.environment(np.asarray(p_o, f64), np.asarray(v_o, f64), np.ascontiguousarray(R_o, f64),
+                                  np.asarray(omega_W, f64), p.points_O, p.blocks, p.glob, out)
+        return out[:3].copy(), out[3:].copy(), bool(touching)
+
+    def _kernel_params(self) -> _KernelParams:
         env = self.sc.environment
-        f_tot = np.zeros(3)
-        tau_tot = np.zeros(3)
-        touching = False
-        rad = self._env_radius
-        for pt_O in self._env_points_O:
-            r = R_o @ pt_O
-            p = p_o + r
-            v = v_o + cross3(omega_W, r)
-            contacts = []
-            if env.ground:
-                pen = p[2] + rad - env.ground_z_m
-                if pen > 0:
-                    contacts.append((pen, np.array([0.0, 0.0, -1.0]), env.ground_stiffness_N_per_m,
-                                     env.ground_damping_Ns_per_m, env.ground_mu))
-            for b in env.blocks:
-                c = np.asarray(b.center_W_m)
-                h = np.asarray(b.half_extents_m)
-                d = p - c
-                cp = np.clip(d, -h, h)
-                gap = d - cp
-                dist = vec_norm(gap)
-                if dist > 1e-12:
-                    pen = rad - dist
-                    nrm = gap / dist
-                else:  # inside the box: push out along the nearest face
-                    ax = int(np.argmin(h - np.abs(d)))
-                    nrm = np.zeros(3)
-                    nrm[ax] = 1.0 if d[ax] >= 0 else -1.0
-                    pen = rad + float(h[ax] - abs(d[ax]))
-                if pen > 0:
-                    contacts.append((pen, nrm, b.stiffness_N_per_m, b.damping_Ns_per_m, b.mu))
-            for pen, nrm, k, dmp, mu in contacts:
-                touching = True
-                vn = float(v @ nrm)
-                fn = max(k * pen - dmp * vn, 0.0)
-                vt = v - vn * nrm
-                svt = vec_norm(vt)
-                ft = -mu * fn * vt / max(svt, _ENV_SLIP_VEL)
-                f = fn * nrm + ft
-                arm = r - rad * nrm
-                f_tot += f
-                tau_tot += cross3(arm, f)
-        return f_tot, tau_tot, touching
+        glob = np.zeros(_k.G_SIZE)
+        glob[_k.G_DT], glob[_k.G_K_O], glob[_k.G_D_O], glob[_k.G_MU] = self.dt_s, self.k_o, self.d_o, self.mu
+        glob[_k.G_RAD] = self._env_radius
+        glob[_k.G_GROUND] = 1.0 if env.ground else 0.0
+        glob[_k.G_GROUND_Z], glob[_k.G_GROUND_K] = env.ground_z_m, env.ground_stiffness_N_per_m
+        glob[_k.G_GROUND_D], glob[_k.G_GROUND_MU] = env.ground_damping_Ns_per_m, env.ground_mu
+        blocks = np.array([[*b.center_W_m, *b.half_extents_m, b.stiffness_N_per_m, b.damping_Ns_per_m, b.mu]
+                           for b in env.blocks], dtype=np.float64).reshape(-1, 9)
+        lay, tm = self._lay, self._team
+        vf = np.zeros((lay.n, _k.VF_SIZE + 4 * lay.max_arm))
+        vi = np.zeros((lay.n, _k.VI_SIZE), dtype=np.int64)
+        for i, veh in enumerate(self.vehicles):
+            r = veh.rotors
+            vf[i, _k.VF_NORMAL:_k.VF_NORMAL + 3] = veh.normal_O
+            vf[i, _k.VF_PLACE:_k.VF_PLACE + 3] = tm.ee_placement[i]
+            vf[i, _k.VF_ALPHA], vf[i, _k.VF_TMAX], vf[i, _k.VF_CURVE] = (veh.lag_alpha, r.max_thrust_N,
+                                                                         r.curve_quadratic_frac)
+            vf[i, _k.VF_W:_k.VF_W + 16] = np.asarray(r.wrench_matrix, dtype=np.float64).reshape(16)
+            for k, link in enumerate(veh.links):
+                vf[i, _k.VF_SIZE + 4 * k:_k.VF_SIZE + 4 * k + 4] = link
+            vi[i, _k.VI_OFF], vi[i, _k.VI_NARM] = tm.offsets[i], veh.qm.n_arm
+            vi[i, _k.VI_JBASE], vi[i, _k.VI_JEE], vi[i, _k.VI_FEE] = tm.base_joints[i], tm.ee_joints[i], tm.ee_frames[i]
+            att, gyro, acc, pos, vel, th, thd, ft = self._noise[1][i]
+            vi[i, _k.VI_QAT] = -1 if att is None else att.start
+            for col, sl in zip((_k.VI_ZGYRO, _k.VI_ZACC, _k.VI_ZPOS, _k.VI_ZVEL, _k.VI_ZTH, _k.VI_ZTHD, _k.VI_ZFT),
+                               (gyro, acc, pos, vel, th, thd, ft), strict=True):
+                assert sl is not None
+                vi[i, col] = sl.start
+        points = np.array(self._env_points_O, dtype=np.float64).reshape(-1, 3)
+        return _KernelParams(glob, vf, vi, points, blocks)
 
     # ------------------------------------------------------------------------------------- sensors
     def sense(self, s: PlantState, rng: np.random.Generator) -> tuple[list[VehicleSensors], ObjectMocap]:
         # All noise of this call in one draw, consumed in the order the per-sensor draws were made
         # (``rng.normal(0, σ, k)`` is ``σ · standard_normal(k)``: the same numbers, one call).
-        scales, slices = self._noise
+        scales, _ = self._noise
         z = rng.standard_normal(scales.size) * scales
-        out = []
-        for veh, vs, c, sl in zip(self.vehicles, s.vehicles, s.contacts, slices, strict=True):
-            model, data = veh.qm.model, veh.qm.data
-            pin.forwardKinematics(model, data, vs.q, vs.v)
-            pin.updateFramePlacement(model, data, veh.qm.ee_frame)
-            R = np.array(data.oMi[BASE_JOINT].rotation)
-            omega = np.array(data.v[BASE_JOINT].angular)
-            R_ee = data.oMf[veh.qm.ee_frame].rotation
-            accel = R.T @ (vs.a[:3] - self._gravity)
-            q_att = rot_to_quat(R)
-            att, gyro, acc, pos, vel, th, thd, ft = sl
-            if att is not None:
-                dth = z[att]
-                q_att = quat_mul(q_att, np.array([1.0, *(0.5 * dth)]))
-                q_att /= vec_norm(q_att)
-            out.append(VehicleSensors(
-                t_ns=s.t_ns,
-                q_WB=q_att,
-                omega_B=omega + z[gyro],
-                accel_B=accel + z[acc],
-                p_WB=vs.q[:3] + z[pos],
-                v_WB=vs.v[:3] + z[vel],
-                theta=vs.q[6:] + z[th],
-                theta_dot=vs.v[6:] + z[thd],
-                ft_S=R_ee.T @ c.f_e_W + z[ft],
-            ))
-        o = s.object
-        R_o = quat_to_rot(o.q_WO)
-        mocap = ObjectMocap(s.t_ns, o.p_W + z[-3:], o.v_W.copy(), o.q_WO.copy(), R_o @ o.omega_O)
-        return out, mocap
+        x = self._pack(s)
+        lay, tm = self._lay, self._team
+        pin.forwardKinematics(tm.model, tm.data, x[lay.q], x[lay.v])
+        pin.updateFramePlacements(tm.model, tm.data)
+        out = np.empty(lay.sense_size)
+        _k.sense(x, z, lay.offsets, self._gravity, self._params.vi, lay.sense_offsets, tm.oMi, tm.oMf, tm.vel, out)
+        t = s.t_ns
+        sensors = [VehicleSensors(t, out[a], out[b], out[c], out[d], out[e], out[f], out[g], out[h])
+                   for a, b, c, d, e, f, g, h in lay.sense_slices]
+        po, vo, qo, wo = lay.mocap_slices
+        return sensors, ObjectMocap(t, out[po], out[vo], out[qo], out[wo])
 
     def _noise_layout(self) -> tuple[Arr, list[tuple[slice | None, ...]]]:
         """Standard deviations of one :meth:`sense` call's noise, in draw order, and each vehicle's
@@ -492,20 +409,6 @@ def initial_configuration(v: VehicleConfig, qm: QMModel, target_W: Arr, normal_O
     return q
 
 
-def _quat_integrate(q: Arr, omega_B: Arr, dt: float) -> Arr:
-    th = omega_B * dt
-    a = vec_norm(th)
-    if not math.isfinite(a):  # a diverged simulation propagates NaN, it does not raise
-        return np.full(4, math.nan)
-    if a < 1e-12:
-        dq = np.array([1.0, 0.5 * th[0], 0.5 * th[1], 0.5 * th[2]])
-    else:
-        s = math.sin(a / 2) / a
-        dq = np.array([math.cos(a / 2), th[0] * s, th[1] * s, th[2] * s])
-    out = quat_mul(q, dq)
-    return out / vec_norm(out)
-
-
 def _object_inertia(shape: str, size: tuple[float, float, float], mass: float,
                     inertia: tuple[float, float, float] | None) -> Arr:
     if inertia is not None:
@@ -531,3 +434,172 @@ def state_is_sane(ps: PlantState, bound_m: float = 1.0e4) -> bool:
     parts = [o.p_W, o.v_W, o.q_WO] + [a for v in ps.vehicles for a in (v.q, v.v)]
     # one comparison over everything: |x| < bound is False for NaN and ±inf, so it is the finiteness test too
     return bool((np.abs(np.concatenate(parts)) < bound_m).all())
+
+
+@dataclass(frozen=True)
+class _KernelParams:
+    glob: Arr  # scalars, indexed by _kernels.G_*
+    vf: Arr  # (N, VF_SIZE + 4 m_max) per-vehicle floats, _kernels.VF_*
+    vi: NDArray[np.int64]  # (N, VI_SIZE) per-vehicle indices, _kernels.VI_*
+    points_O: Arr  # (k, 3) the object's environment contact points
+    blocks: Arr  # (b, 9) centre, half extents, stiffness, damping, μ
+
+
+class _Team:
+    """One Pinocchio model of the whole team (each vehicle's model appended as a subtree of the universe),
+    its data and external forces, and numpy views of the data's storage for the compiled kernels.
+
+    ABA and forward kinematics of independent subtrees do exactly the per-vehicle arithmetic, so one call
+    on the team gives each vehicle's result at a fraction of the per-call cost."""
+
+    def __init__(self, vehicles: tuple[_Vehicle, ...]) -> None:
+        model: pin.Model | None = None
+        for i, veh in enumerate(vehicles):
+            m = pin.Model(veh.qm.model)
+            for j in range(1, m.njoints):
+                m.names[j] = f"{i}/{m.names[j]}"
+            for k in range(m.nframes):
+                fr = m.frames[k]
+                fr.name = f"{i}/{fr.name}"
+                m.frames[k] = fr
+            model = m if model is None else pin.appendModel(model, m, 0, pin.SE3.Identity())
+        assert model is not None
+        g = np.array(vehicles[0].qm.model.gravity.vector)
+        for veh in vehicles:
+            if not np.array_equal(np.array(veh.qm.model.gravity.vector), g):
+                raise ValueError("the vehicles' models have different gravity")
+        model.gravity = pin.Motion(g)
+        if model.nq != model.nv:
+            raise ValueError("the plant integrates q + v dt: every joint must be a vector-space joint")
+        self.model = model
+        self.data = model.createData()
+        self.offsets: list[int] = []
+        self.base_joints: list[int] = []
+        self.ee_joints: list[int] = []
+        self.ee_frames: list[int] = []
+        self.ee_placement: list[Arr] = []
+        for i, veh in enumerate(vehicles):
+            vm = veh.qm.model
+            ids = [int(model.getJointId(f"{i}/{vm.names[j]}")) for j in range(1, vm.njoints)]
+            off = int(model.joints[ids[0]].idx_v)
+            for j, tj in zip(range(1, vm.njoints), ids, strict=True):
+                jm, jv = model.joints[tj], vm.joints[j]
+                if jm.idx_v != off + jv.idx_v or jm.idx_q != off + jv.idx_q:
+                    raise ValueError(f"vehicle {i}: the team model's coordinates are not contiguous")
+            self.offsets.append(off)
+            self.base_joints.append(ids[BASE_JOINT - 1])
+            self.ee_joints.append(ids[veh.qm.ee_joint - 1])
+            fr = vm.frames[veh.qm.ee_frame]
+            self.ee_frames.append(int(model.getFrameId(f"{i}/{fr.name}")))
+            self.ee_placement.append(np.array(fr.placement.translation, dtype=np.float64))
+            if self.ee_joints[-1] == self.base_joints[-1]:
+                raise ValueError(f"vehicle {i}: the end-effector is on the base joint")
+        self.fext = pin.StdVec_Force()
+        for _ in range(model.njoints):
+            self.fext.append(pin.Force.Zero())
+        self.tau = np.zeros(model.nv)
+        self.work = np.zeros((8, model.nv))  # rows: the RK4 stages' (q, v) pairs, then a2, a3
+        self.work_q = (self.work[0], self.work[2], self.work[4])
+        self.work_v = (self.work[1], self.work[3], self.work[5])
+        self.oMi = _se3_rows(self.data.oMi, model.njoints)
+        self.oMf = _se3_rows(self.data.oMf, model.nframes)
+        self.vel = _vec6_rows(self.data.v, model.njoints)
+        self.fext_rows = _vec6_rows(self.fext, model.njoints)
+        self._check_views()
+
+    def _check_views(self) -> None:
+        """The storage views read what Pinocchio's accessors read (else the layout assumption is wrong)."""
+        model, data = self.model, self.data
+        rng = np.random.default_rng(0)
+        pin.forwardKinematics(model, data, rng.normal(size=model.nq), rng.normal(size=model.nv))
+        pin.updateFramePlacements(model, data)
+        ok = True
+        for rows, vec, n in ((self.oMi, data.oMi, model.njoints), (self.oMf, data.oMf, model.nframes)):
+            for k in range(n):
+                ok &= np.array_equal(rows[k, :9].reshape(3, 3, order="F"), vec[k].rotation)
+                ok &= np.array_equal(rows[k, 9:], vec[k].translation)
+        for k in range(model.njoints):
+            ok &= np.array_equal(self.vel[k, :3], data.v[k].linear)
+            ok &= np.array_equal(self.vel[k, 3:], data.v[k].angular)
+            self.fext_rows[k] = np.arange(6.0) + k
+            ok &= np.array_equal(np.array(self.fext[k].linear), np.arange(3.0) + k)
+            ok &= np.array_equal(np.array(self.fext[k].angular), np.arange(3.0, 6.0) + k)
+        self.fext_rows[:] = 0.0
+        if not ok:
+            raise RuntimeError("unexpected Pinocchio memory layout of SE3/Motion/Force vectors")
+
+
+class _Layout:
+    """Offsets of the flat state block (float64): Q, V, A (team vectors, vehicle i at its team offset), rotor
+    thrusts (4N), anchors (3N), contact forces (3N), object (p, v, q, ω, a: 16), environment force (3),
+    then the scalars f_n, f_t, margin, engaged, slipping (N each), env contact, new slips, new losses; and
+    of the sensor block."""
+
+    def __init__(self, vehicles: tuple[_Vehicle, ...], team: _Team) -> None:
+        n = self.n = len(vehicles)
+        self.max_arm = max(veh.qm.n_arm for veh in vehicles)
+        nv = int(team.model.nv)
+        sizes = [nv, nv, nv, 4 * n, 3 * n, 3 * n, 16, 3, n, n, n, n, n, 1, 1, 1]
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        assert starts.size == _k.L_SIZE
+        self.offsets = starts
+        self.size = int(sum(sizes))
+        st = [int(x) for x in starts]
+        self.q = slice(st[_k.L_Q], st[_k.L_Q] + nv)
+        self.v = slice(st[_k.L_V], st[_k.L_V] + nv)
+        self.scalars = slice(st[_k.L_FN], self.size)
+        self.vehicle_slices = []
+        self.contact_slices = []
+        for i, veh in enumerate(vehicles):
+            o, m = team.offsets[i], veh.qm.nv
+            self.vehicle_slices.append((slice(st[_k.L_Q] + o, st[_k.L_Q] + o + m),
+                                        slice(st[_k.L_V] + o, st[_k.L_V] + o + m),
+                                        slice(st[_k.L_THR] + 4 * i, st[_k.L_THR] + 4 * i + 4),
+                                        slice(st[_k.L_A] + o, st[_k.L_A] + o + m)))
+            self.contact_slices.append((slice(st[_k.L_ANC] + 3 * i, st[_k.L_ANC] + 3 * i + 3),
+                                        slice(st[_k.L_FE] + 3 * i, st[_k.L_FE] + 3 * i + 3)))
+        ob = st[_k.L_OBJ]
+        self.object_slices = (slice(ob, ob + 3), slice(ob + 3, ob + 6), slice(ob + 6, ob + 10),
+                              slice(ob + 10, ob + 13), slice(ob + 13, ob + 16))
+        self.f_env = slice(st[_k.L_FENV], st[_k.L_FENV] + 3)
+        # sensor block: per vehicle q_WB (4), ω_B, accel_B, p_WB, v_WB (3 each), θ, θ̇ (m each), F/T (3);
+        # then the mocap p, v (3 each), q (4), ω_W (3)
+        so = np.zeros((n + 1, 8), dtype=np.int64)
+        self.sense_slices = []
+        at = 0
+        for i, veh in enumerate(vehicles):
+            m = veh.qm.n_arm
+            sl = []
+            for col, k in enumerate((4, 3, 3, 3, 3, m, m, 3)):
+                so[i, col] = at
+                sl.append(slice(at, at + k))
+                at += k
+            self.sense_slices.append(tuple(sl))
+        so[n, 0] = at
+        self.mocap_slices = (slice(at, at + 3), slice(at + 3, at + 6), slice(at + 6, at + 10), slice(at + 10, at + 13))
+        self.sense_size = at + 13
+        self.sense_offsets = so
+
+
+def _se3_rows(vec: Any, n: int) -> Arr:
+    """An (n, 12) view of a Pinocchio std::vector of SE3 (rotation column-major, then translation)."""
+    rots = [vec[k].rotation for k in range(n)]
+    trans = [vec[k].translation for k in range(n)]
+    addr = [r.__array_interface__["data"][0] for r in rots]
+    stride = addr[1] - addr[0] if n > 1 else 96
+    for k in range(n):
+        if (addr[k] != addr[0] + k * stride or rots[k].strides != (8, 24)
+                or trans[k].__array_interface__["data"][0] != addr[k] + 72):
+            raise RuntimeError("unexpected Pinocchio memory layout of an SE3 vector")
+    return np.lib.stride_tricks.as_strided(rots[0], shape=(n, 12), strides=(stride, 8))
+
+
+def _vec6_rows(vec: Any, n: int) -> Arr:
+    """An (n, 6) view of a Pinocchio std::vector of Motion or Force (linear, then angular)."""
+    views = [vec[k].vector for k in range(n)]
+    addr = [v.__array_interface__["data"][0] for v in views]
+    stride = addr[1] - addr[0] if n > 1 else 48
+    for k in range(n):
+        if addr[k] != addr[0] + k * stride or views[k].strides != (8,):
+            raise RuntimeError("unexpected Pinocchio memory layout of a Motion/Force vector")
+    return np.lib.stride_tricks.as_strided(views[0], shape=(n, 6), strides=(stride, 8))

@@ -25,6 +25,7 @@ def test_energy_conserved_without_damping_or_gravity():
     pl._gravity[:] = 0.0
     for veh in pl.vehicles:
         veh.qm.model.gravity.linear = np.zeros(3)
+    pl._team.model.gravity.linear = np.zeros(3)  # the team model the dynamics run on
     s = pl.initial_state()
     rng = np.random.default_rng(0)
     vs = []
