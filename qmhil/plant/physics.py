@@ -13,9 +13,11 @@ Sensors are read with :meth:`Plant.sense` using the caller's seeded ``numpy.rand
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pinocchio as pin
@@ -106,6 +108,32 @@ class ObjectMocap:
     v_W: Arr
     q_WO: Arr
     omega_W: Arr
+
+
+_T = TypeVar("_T")
+
+
+def _fast_constructor(cls: type[_T]) -> Callable[..., _T]:
+    """A positional constructor of the frozen dataclass ``cls`` taking every field, for the per-step outputs:
+    it fills the instance's ``__dict__`` directly instead of the dataclass ``__init__``'s per-field
+    ``object.__setattr__`` (a third of the cost). The result is the same object (fields, ==, repr, replace)."""
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    if hasattr(cls, "__post_init__") or hasattr(cls, "__slots__"):
+        raise TypeError(f"{cls.__name__}: __post_init__/__slots__ not supported")
+    body = "".join(f"    d[{name!r}] = {name}\n" for name in names)
+    src = f"def new({', '.join(names)}):\n    obj = object_new(cls)\n    d = obj.__dict__\n{body}    return obj\n"
+    namespace: dict[str, Any] = {"object_new": object.__new__, "cls": cls}
+    exec(src, namespace)  # noqa: S102 - generated from the dataclass's own field names, as dataclasses does
+    fn: Callable[..., _T] = namespace["new"]
+    return fn
+
+
+_new_vehicle_state = _fast_constructor(VehicleState)
+_new_object_state = _fast_constructor(ObjectState)
+_new_contact_state = _fast_constructor(ContactState)
+_new_plant_state = _fast_constructor(PlantState)
+_new_vehicle_sensors = _fast_constructor(VehicleSensors)
+_new_object_mocap = _fast_constructor(ObjectMocap)
 
 
 @dataclass(frozen=True)
@@ -239,13 +267,15 @@ class Plant:
         lay = self._lay
         sc = out[lay.scalars].tolist()
         n = lay.n
-        vehicles = [VehicleState(out[q], out[v], out[t], out[a]) for q, v, t, a in lay.vehicle_slices]
-        contacts = [ContactState(out[an], sc[3 * n + i] != 0.0, sc[4 * n + i] != 0.0, out[fe], sc[i], sc[n + i],
-                                 sc[2 * n + i]) for i, (an, fe) in enumerate(lay.contact_slices)]
+        vs, cs = _new_vehicle_state, _new_contact_state
+        vehicles = tuple([vs(out[q], out[v], out[t], out[a]) for q, v, t, a in lay.vehicle_slices])
+        contacts = tuple([cs(out[an], sc[3 * n + i] != 0.0, sc[4 * n + i] != 0.0, out[fe], sc[i], sc[n + i],
+                             sc[2 * n + i]) for i, (an, fe) in enumerate(lay.contact_slices)])
         po, vo, qo, wo, ao = lay.object_slices
-        new_obj = ObjectState(out[po], out[vo], out[qo], out[wo], mass, out[ao])
-        ps = PlantState(t_ns, tuple(vehicles), new_obj, tuple(contacts), out[lay.f_env], sc[5 * n] != 0.0,
-                        s.slip_events + int(sc[5 * n + 1]), s.contact_losses + int(sc[5 * n + 2]), faults_applied)
+        new_obj = _new_object_state(out[po], out[vo], out[qo], out[wo], mass, out[ao])
+        ps = _new_plant_state(t_ns, vehicles, new_obj, contacts, out[lay.f_env], sc[5 * n] != 0.0,
+                              s.slip_events + int(sc[5 * n + 1]), s.contact_losses + int(sc[5 * n + 2]),
+                              faults_applied)
         self._last = (ps, out)
         return ps
 
@@ -316,10 +346,11 @@ class Plant:
         out = np.empty(lay.sense_size)
         _k.sense(x, z, lay.offsets, self._gravity, self._params.vi, lay.sense_offsets, tm.oMi, tm.oMf, tm.vel, out)
         t = s.t_ns
-        sensors = [VehicleSensors(t, out[a], out[b], out[c], out[d], out[e], out[f], out[g], out[h])
+        new = _new_vehicle_sensors
+        sensors = [new(t, out[a], out[b], out[c], out[d], out[e], out[f], out[g], out[h])
                    for a, b, c, d, e, f, g, h in lay.sense_slices]
         po, vo, qo, wo = lay.mocap_slices
-        return sensors, ObjectMocap(t, out[po], out[vo], out[qo], out[wo])
+        return sensors, _new_object_mocap(t, out[po], out[vo], out[qo], out[wo])
 
     def _noise_layout(self) -> tuple[Arr, list[tuple[slice | None, ...]]]:
         """Standard deviations of one :meth:`sense` call's noise, in draw order, and each vehicle's

@@ -141,3 +141,20 @@ def test_environment_block_contact_closed_form():
     # clear of everything
     f, tau, touching = pl._environment(np.array([0.0, -0.5, -1.5]), v, np.eye(3), np.zeros(3))
     assert not touching and not f.any() and not tau.any()
+
+
+def test_fast_constructors_build_the_same_dataclasses():
+    from qmhil.plant import physics
+
+    a = np.arange(3.0)
+    for cls, new in ((physics.ContactState, physics._new_contact_state),
+                     (physics.VehicleState, physics._new_vehicle_state),
+                     (physics.ObjectMocap, physics._new_object_mocap)):
+        n = len(dataclasses.fields(cls))
+        args = [a] * n
+        x, y = cls(*args), new(*args)
+        assert type(y) is cls and x.__dict__.keys() == y.__dict__.keys()
+        assert all(getattr(x, f.name) is getattr(y, f.name) for f in dataclasses.fields(cls))
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            y.t_ns = 0
+        assert dataclasses.replace(y, **{dataclasses.fields(cls)[0].name: None}) is not y
