@@ -9,6 +9,12 @@ penalty contacts with regularised Coulomb friction. Semi-implicit Euler at the p
 
 :class:`Plant` holds parameters only; :class:`PlantState` goes in and a new one comes out of :meth:`Plant.step`.
 Sensors are read with :meth:`Plant.sense` using the caller's seeded ``numpy.random.Generator``.
+
+Speed: the dynamics run on one Pinocchio model of the whole team (:class:`_Team`: the vehicles' models appended
+as independent subtrees, so ABA and forward kinematics do each vehicle's own arithmetic), one call per RK4
+stage instead of one per vehicle; everything between those calls is compiled (:mod:`qmhil.plant._kernels`) and
+works on a flat state block (:class:`_Layout`). A returned state's arrays are views of its block, which the
+next :meth:`Plant.step`/:meth:`Plant.sense` on that state reuses instead of gathering it again.
 """
 
 from __future__ import annotations
