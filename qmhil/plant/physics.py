@@ -247,6 +247,23 @@ class Plant:
         rk(4, aba(model, data, wq[2], wv[2], tau, fext), x, work, out, lay.offsets, dt)
         return self._unpack(out, t_next, mass, s, faults_applied)
 
+    def load_kernels(self) -> None:
+        """Compile (once per machine: seconds) or load from numba's disk cache the kernels of :meth:`step` and
+        :meth:`sense` now, so that the first step of a timed loop does not pay for it. Optional: they load
+        on first use otherwise (which is what a process that never steps wants)."""
+        lay, tm, p = self._lay, self._team, self._params
+        x, out = np.zeros(lay.size), np.empty(lay.size)
+        x[lay.object_slices[2].start] = 1.0  # a unit quaternion, so the dummy step stays finite
+        _k.step_inputs(x, out, lay.offsets, 1.0, self._gravity, np.zeros((lay.n, 4)), np.zeros((lay.n, lay.max_arm)),
+                       p.glob, p.vf, p.vi, self.object_inertia, self.object_inertia_inv, p.points_O, p.blocks, tm.oMi,
+                       tm.oMf, tm.vel, tm.fext_rows, tm.tau)
+        _k.rk4_stage(1, np.zeros(tm.model.nv), x, tm.work, out, lay.offsets, self.dt_s)
+        _k.sense(x, np.zeros(self._noise[0].size), lay.offsets, self._gravity, p.vi, lay.sense_offsets, tm.oMi,
+                 tm.oMf, tm.vel, np.empty(lay.sense_size))
+        tm.fext_rows[:] = 0.0
+        tm.tau[:] = 0.0
+        tm.work[:] = 0.0
+
     def _pack(self, s: PlantState) -> Arr:
         """The state block of ``s`` (:class:`_Layout`): the previous step's output block when ``s`` is that
         step's state (its arrays are views of the block), otherwise gathered from ``s``."""

@@ -158,3 +158,16 @@ def test_fast_constructors_build_the_same_dataclasses():
         with pytest.raises(dataclasses.FrozenInstanceError):
             y.t_ns = 0
         assert dataclasses.replace(y, **{dataclasses.fields(cls)[0].name: None}) is not y
+
+
+def test_load_kernels_changes_nothing():
+    sc = load_scenario("configs/paper_fig5.toml")
+    a, b = Plant(sc), Plant(sc)
+    b.load_kernels()
+    assert not b._team.fext_rows.any() and not b._team.tau.any()
+    n, m = len(a.vehicles), a._lay.max_arm
+    sa, sb = a.initial_state(), b.initial_state()
+    for _ in range(3):
+        sa, sb = a.step(sa, np.full((n, 4), 0.4), np.ones((n, m))), b.step(sb, np.full((n, 4), 0.4), np.ones((n, m)))
+    for va, vb in zip(sa.vehicles, sb.vehicles, strict=True):
+        np.testing.assert_array_equal(va.q, vb.q)
