@@ -7,6 +7,16 @@ parser, fed garbage, trusts a bogus length byte and swallows the frames that fol
 is then decoded by pymavlink (CRC with CRC_EXTRA, signature, payload); anything bad is counted in
 :class:`CodecStats` by reason and dropped — decoding never raises.
 
+Lean path: :meth:`MavCodec.pack` serialises a message from its fields (the arguments of pymavlink's
+``<name>_encode``, same order and defaults) with one precompiled ``struct.Struct`` per message and
+``fastcrc``'s MCRF4XX (= pymavlink's x25crc), without building a pymavlink object; the frame is the
+one pymavlink would produce, byte for byte (MAVLink 2 trailing-zero truncation, sequence number,
+signing). A codec built with ``lean=True`` decodes the frames of messages without ``char`` fields
+(unsigned codecs only) into :class:`LeanMessage` objects: the same attribute names and the accessors
+the consumers call (``get_msgId``, ``get_type``, ``get_srcSystem``, ``get_srcComponent``, ``get_seq``,
+``get_msgbuf``, ``to_dict``); everything else goes through pymavlink. Messages with ``char`` fields
+(params, STATUSTEXT) always take pymavlink's path.
+
 Signing (MAVLink 2, :class:`SigningConfig`): outgoing frames are signed; incoming frames must carry a
 valid signature with a fresh timestamp, except the message ids in ``allow_unsigned_msgids`` (PX4:
 HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION). The signature is checked by us *before*
@@ -17,15 +27,21 @@ signing timestamp (10 µs units since 2015-01-01) is derived from the injected c
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import inspect
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
+from fastcrc import crc16
 from pymavlink.dialects.v20 import common as mavlink
 
 __all__ = [
     "complete_frames_prefix",
     "CodecStats",
+    "LeanMessage",
     "MavCodec",
     "SigningConfig",
     "decode_param_value",
@@ -39,6 +55,10 @@ _V1 = 0xFE
 _V2 = 0xFD
 _SIGNED = 0x01
 _SIG_LEN = 13
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_SIGN_TS = struct.Struct("<BQ")
+_mcrf4xx = crc16.mcrf4xx
 
 PX4_UNSIGNED_ALLOWLIST: frozenset[int] = frozenset(
     {
@@ -131,13 +151,16 @@ class _NullFile:
 class MavCodec:
     """MAVLink 2 encoder/decoder for one local identity (sysid, compid) on one link."""
 
-    def __init__(self, sysid: int, compid: int, *, signing: SigningConfig | None = None) -> None:
+    def __init__(self, sysid: int, compid: int, *, signing: SigningConfig | None = None, lean: bool = False) -> None:
         if not 1 <= sysid <= 255 or not 0 <= compid <= 255:
             raise ValueError(f"invalid MAVLink identity {sysid}/{compid}")
         self.mav = mavlink.MAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.stats = CodecStats()
         self._signing = signing
+        self.lean = lean and signing is None
+        """Decode the messages of the lean table into :class:`LeanMessage` (never with signing: pymavlink
+        keeps the per-stream replay timestamps)."""
         if signing is not None:
             self.mav.signing.secret_key = signing.secret_key
             self.mav.signing.link_id = signing.link_id
@@ -166,10 +189,35 @@ class MavCodec:
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
 
-    def decode_datagram(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        """All valid messages in one datagram, in order. Never raises; bad frames are counted."""
+    def pack(self, msgid: int, now_ns: int, *fields: Any) -> bytes:
+        """``encode(mav.<name>_encode(*fields), now_ns)`` without the pymavlink object (same bytes)."""
+        spec = _lean_spec(msgid)
+        if spec is None:
+            return self.encode(getattr(self.mav, spec_encoder_name(msgid))(*fields), now_ns)
+        payload = spec.pack(*fields)
+        payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2: trailing zeros dropped, ≥ 1 byte kept
+        mav = self.mav
+        signing = mav.signing
+        cfg = self._signing
+        if cfg is not None and cfg.sign_outgoing:
+            signing.timestamp = max(int(signing.timestamp), cfg.timestamp_offset_10us + now_ns // 10_000)
+        sign = signing.sign_outgoing
+        body = _HEADER_V2.pack(_V2, len(payload), _SIGNED if sign else 0, 0, mav.seq, mav.srcSystem,
+                               mav.srcComponent, msgid & 0xFFFF, msgid >> 16) + payload
+        buf = body + _CRC.pack(_mcrf4xx(body[1:] + spec.crc_extra))
+        if sign:
+            buf += _SIGN_TS.pack(signing.link_id, signing.timestamp)[:7]
+            buf += hashlib.sha256(signing.secret_key + buf).digest()[:6]
+            signing.timestamp += 1
+        mav.seq = (mav.seq + 1) % 256
+        return buf
+
+    def decode_datagram(self, data: bytes) -> list[Any]:
+        """All valid messages in one datagram, in order. Never raises; bad frames are counted.
+
+        pymavlink message objects, or :class:`LeanMessage` for the lean table if the codec is ``lean``."""
         self.stats.datagrams += 1
-        out: list[mavlink.MAVLink_message] = []
+        out: list[Any] = []
         view = memoryview(bytes(data))
         i, n = 0, len(view)
         while i < n:
@@ -194,6 +242,14 @@ class MavCodec:
             if n - i < length:
                 self._bad("truncated")
                 break
+            if self.lean and b == _V2:
+                spec = _lean_spec(view[i + 7] | (view[i + 8] << 8) | (view[i + 9] << 16))
+                if spec is not None and not view[i + 2] & ~_SIGNED:
+                    lean = self._decode_lean(spec, bytes(view[i : i + length]))
+                    i += length
+                    if lean is not None:
+                        out.append(lean)
+                    continue
             frame = bytearray(view[i : i + length])
             i += length
             msg = self._decode_frame(frame)
@@ -202,6 +258,18 @@ class MavCodec:
         return out
 
     # ------------------------------------------------------------------ private
+    def _decode_lean(self, spec: _LeanSpec, frame: bytes) -> LeanMessage | None:
+        """pymavlink's decode of an unsigned codec (CRC with CRC_EXTRA, zero-padded payload), lean."""
+        end = len(frame) - (2 + (_SIG_LEN if frame[2] & _SIGNED else 0))
+        if frame[end] | (frame[end + 1] << 8) != _mcrf4xx(frame[1:end] + spec.crc_extra):
+            self._bad("bad_crc")
+            return None
+        payload = frame[10:end]
+        if len(payload) != spec.size:
+            payload = payload.ljust(spec.size, b"\0")[: spec.size]
+        self.stats.frames_ok += 1
+        return spec.build(frame, spec.unpack(payload))
+
     def _decode_frame(self, frame: bytearray) -> mavlink.MAVLink_message | None:
         if frame[0] == _V2 and frame[2] & ~_SIGNED:
             self._bad("bad_incompat_flags")
@@ -242,6 +310,102 @@ class MavCodec:
         setattr(self.stats, counter, getattr(self.stats, counter) + 1)
         key = reason if reason is not None else counter
         self.stats.by_reason[key] = self.stats.by_reason.get(key, 0) + 1
+
+
+class LeanMessage:
+    """A decoded message of the lean table: its fields as attributes (pymavlink's names, arrays as lists)."""
+
+    __slots__ = ("_frame",)
+    msg_id: ClassVar[int] = -1
+    msgname: ClassVar[str] = ""
+    fieldnames: ClassVar[list[str]] = []
+    _frame: bytes
+
+    def get_msgId(self) -> int:
+        return self.msg_id
+
+    def get_type(self) -> str:
+        return self.msgname
+
+    def get_srcSystem(self) -> int:
+        return self._frame[5]
+
+    def get_srcComponent(self) -> int:
+        return self._frame[6]
+
+    def get_seq(self) -> int:
+        return self._frame[4]
+
+    def get_signed(self) -> bool:
+        return False  # lean codecs verify no signatures (as pymavlink without a key)
+
+    def get_msgbuf(self) -> bytearray:
+        return bytearray(self._frame)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mavpackettype": self.msgname, **{f: getattr(self, f) for f in self.fieldnames}}
+
+    def __repr__(self) -> str:
+        return f"{self.msgname} {self.to_dict()}"
+
+
+@dataclass(frozen=True)
+class _LeanSpec:
+    crc_extra: bytes
+    size: int
+    unpack: Callable[[bytes], tuple[Any, ...]]
+    pack: Callable[..., bytes]
+    """Fields in ``<name>_encode`` order (with its defaults) → the full payload, pymavlink's wire order."""
+    build: Callable[[bytes, tuple[Any, ...]], LeanMessage]
+    """(frame, unpacked payload) → LeanMessage."""
+
+
+def spec_encoder_name(msgid: int) -> str:
+    """Name of the pymavlink ``MAVLink`` method that builds message ``msgid``."""
+    return f"{mavlink.mavlink_map[msgid].msgname.lower()}_encode"
+
+
+@functools.cache
+def _lean_spec(msgid: int) -> _LeanSpec | None:
+    """The lean codec of message ``msgid``, generated from pymavlink's class metadata; ``None`` for unknown
+    ids and messages with ``char`` fields (strings are left to pymavlink)."""
+    cls = mavlink.mavlink_map.get(msgid)
+    if cls is None or "s" in cls.unpacker.format:
+        return None
+    sig = inspect.signature(getattr(mavlink.MAVLink, spec_encoder_name(msgid)))
+    args = [p for p in sig.parameters.values() if p.name != "self"]
+    if [p.name for p in args] != list(cls.fieldnames):
+        return None
+    ns: dict[str, Any] = {"_S": cls.unpacker, "_cls": None, "_new": object.__new__}
+    params = []
+    for k, p in enumerate(args):
+        if p.default is inspect.Parameter.empty:
+            params.append(f"f{k}")
+        else:
+            ns[f"d{k}"] = p.default
+            params.append(f"f{k}=d{k}")
+    wire: list[str] = []
+    sets: list[str] = []
+    pos = 0
+    for j, name in enumerate(cls.ordered_fieldnames):
+        k = cls.fieldnames.index(name)
+        n_arr = cls.array_lengths[j]
+        if n_arr:
+            wire += [f"f{k}[{e}]" for e in range(n_arr)]
+            sets.append(f"    m.{name} = [{', '.join(f't[{pos + e}]' for e in range(n_arr))}]")
+            pos += n_arr
+        else:
+            wire.append(f"f{k}")
+            sets.append(f"    m.{name} = t[{pos}]")
+            pos += 1
+    src = (f"def pack({', '.join(params)}):\n    return _S.pack({', '.join(wire)})\n"
+           "def build(frame, t):\n    m = _new(_cls)\n    m._frame = frame\n" + "\n".join(sets) + "\n    return m\n")
+    lean_cls = type(f"Lean{cls.__name__[len('MAVLink_'):]}", (LeanMessage,),
+                    {"__slots__": tuple(cls.fieldnames), "msg_id": msgid, "msgname": cls.msgname,
+                     "fieldnames": list(cls.fieldnames)})
+    ns["_cls"] = lean_cls
+    exec(compile(src, f"<lean codec {cls.msgname}>", "exec"), ns)  # noqa: S102 - generated from the dialect
+    return _LeanSpec(bytes([cls.crc_extra]), cls.unpacker.size, cls.unpacker.unpack, ns["pack"], ns["build"])
 
 
 def complete_frames_prefix(buf: bytes) -> int:
