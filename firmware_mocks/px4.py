@@ -371,7 +371,7 @@ class Px4Mock:
         self._links: dict[str, _Link] = {}
         for name in cfg.endpoints:
             self._link(name)
-        self._sim_codec = MavCodec(cfg.sysid, cfg.compid)
+        self._sim_codec = MavCodec(cfg.sysid, cfg.compid, lean=True)
         self._sim_pending = b""
 
         self.nav_state = NavState.HOLD
@@ -505,7 +505,7 @@ class Px4Mock:
         link = self._links.get(name)
         if link is None:
             intervals = {mid: int(round(1e6 / hz)) for mid, hz in DEFAULT_STREAM_HZ.items()}
-            codec = MavCodec(self.config.sysid, self.config.compid, signing=self.config.signing)
+            codec = MavCodec(self.config.sysid, self.config.compid, signing=self.config.signing, lean=True)
             link = _Link(codec, intervals, {})
             self._links[name] = link
         return link
@@ -785,10 +785,10 @@ class Px4Mock:
     def _cmd_request_message(self, mid: int, endpoint: str, now_ns: int) -> int:
         if mid not in _ONE_SHOT:
             return M.MAV_RESULT_DENIED
-        msg = self._make_message(mid, self._link(endpoint).codec.mav, now_ns)
-        if msg is None:
+        fields = self._message_fields(mid, now_ns)
+        if fields is None:
             return M.MAV_RESULT_DENIED
-        self._send(endpoint, msg, now_ns)
+        self._out.append((endpoint, self._link(endpoint).codec.pack(mid, now_ns, *fields)))
         return M.MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ setpoints
@@ -1055,13 +1055,14 @@ class Px4Mock:
                 due = link.next_due_ns.get(mid, now_ns)
                 if now_ns < due:
                     continue
-                msg = self._make_message(mid, link.codec.mav, now_ns)
+                fields = self._message_fields(mid, now_ns)
                 step = interval * 1000
                 link.next_due_ns[mid] = due + step if due + step > now_ns else now_ns + step
-                if msg is not None:
-                    self._send(name, msg, now_ns)
+                if fields is not None:
+                    self._out.append((name, link.codec.pack(mid, now_ns, *fields)))
 
-    def _make_message(self, mid: int, mav: Any, now_ns: int) -> Any:
+    def _message_fields(self, mid: int, now_ns: int) -> tuple[Any, ...] | None:
+        """The ``<name>_encode`` arguments of message ``mid`` now, or None if it cannot be sent."""
         ms = (now_ns // 1_000_000) & 0xFFFFFFFF
         us = now_ns // 1000
         e = self._estimate
@@ -1072,7 +1073,7 @@ class Px4Mock:
                 status = M.MAV_STATE_CRITICAL
             else:
                 status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
-            return mav.heartbeat_encode(
+            return (
                 M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, self._base_mode(), self.custom_mode, status, 3
             )
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -1084,12 +1085,12 @@ class Px4Mock:
                 | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
             )
             uid = (self.config.uid + self.config.sysid) & 0xFFFFFFFFFFFFFFFF
-            return mav.autopilot_version_encode(
+            return (
                 caps, self.config.flight_sw_version, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0, 0, uid
             )
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             c = self.config
-            return mav.home_position_encode(
+            return (
                 int(round(c.home_lat_deg * 1e7)),
                 int(round(c.home_lon_deg * 1e7)),
                 int(round(c.home_alt_m * 1000)),
@@ -1113,7 +1114,7 @@ class Px4Mock:
                 else sensors & ~(M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL)
             )
             errors = sum(link.codec.stats.bad_total for link in self._links.values())
-            return mav.sys_status_encode(
+            return (
                 sensors, sensors, healthy, 200, 16_000, -1, 100, 0, min(errors, 0xFFFF), 0, 0, 0, 0
             )
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -1123,42 +1124,42 @@ class Px4Mock:
                 landed = M.MAV_LANDED_STATE_LANDING
             else:
                 landed = M.MAV_LANDED_STATE_IN_AIR
-            return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, landed)
+            return (M.MAV_VTOL_STATE_UNDEFINED, landed)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
             sp, out = self._active_sp, self._ctrl_out
             if sp is None or out is None:
                 return None
             q = sp.q_sp if sp.q_sp is not None else (e.q_WB if e is not None else np.array([1.0, 0, 0, 0]))
             r = out.rate_sp_B
-            return mav.attitude_target_encode(
+            return (
                 ms, sp.type_mask, [float(x) for x in q], float(r[0]), float(r[1]), float(r[2]), sp.thrust_norm
             )
         if e is None:
             return None  # no estimate yet: no state telemetry (PX4 does not publish invalid estimates)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             q, w = e.q_WB, e.omega_B
-            return mav.attitude_quaternion_encode(ms, *(float(x) for x in q), *(float(x) for x in w))
+            return (ms, *(float(x) for x in q), *(float(x) for x in w))
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             roll, pitch, yaw = quat.euler_zyx(e.q_WB)
             w = e.omega_B
-            return mav.attitude_encode(ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
+            return (ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p, v = e.p_WB, e.v_WB
-            return mav.local_position_ned_encode(ms, *(float(x) for x in p), *(float(x) for x in v))
+            return (ms, *(float(x) for x in p), *(float(x) for x in v))
         if mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
             r = quat.to_rotation_matrix(e.q_WB)
             mag_B = r.T @ np.array([0.21, 0.01, 0.43])
             alt = self.config.home_alt_m - float(e.p_WB[2])
             pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
             a, w = e.accel_B, e.omega_B
-            return mav.highres_imu_encode(
+            return (
                 us, float(a[0]), float(a[1]), float(a[2]), float(w[0]), float(w[1]), float(w[2]),
                 float(mag_B[0]), float(mag_B[1]), float(mag_B[2]), pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0,
             )  # fmt: skip
         if mid == M.MAVLINK_MSG_ID_ALTITUDE:
             z = float(e.p_WB[2])
             amsl = self.config.home_alt_m - z
-            return mav.altitude_encode(us, amsl, amsl, -z, -z, float("nan"), float("nan"))
+            return (us, amsl, amsl, -z, -z, float("nan"), float("nan"))
         return None
 
     # ------------------------------------------------------------------ simulator side
@@ -1219,10 +1220,10 @@ class Px4Mock:
 
     def _send_actuators(self, time_usec: int) -> None:
         a = self._actuators
-        mav = self._sim_codec.mav
         flags = M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if a.lockstep else 0
-        msg = mav.hil_actuator_controls_encode(time_usec, a.controls16(), a.base_mode, flags)
-        self._out.append((self.config.sim_endpoint, self._sim_codec.encode(msg, time_usec * 1000)))
+        frame = self._sim_codec.pack(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, time_usec * 1000, time_usec,
+                                     a.controls16(), a.base_mode, flags)
+        self._out.append((self.config.sim_endpoint, frame))
 
     def _ned_from_geodetic(self, lat_deg: float, lon_deg: float, alt_m: float) -> Vec:
         c = self.config

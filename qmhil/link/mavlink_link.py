@@ -43,7 +43,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qmhil.link.codec import CodecStats, MavCodec, SigningConfig, decode_param_value, encode_param_value, mavlink
+from qmhil.link.codec import (
+    CodecStats,
+    MavCodec,
+    SigningConfig,
+    decode_param_value,
+    encode_param_value,
+    mavlink,
+    spec_encoder_name,
+)
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, describe_custom_mode, main_mode_of
 from qmhil.rotations import vec_norm
 
@@ -188,7 +196,7 @@ class AgentLink:
     def __init__(self, config: AgentLinkConfig, *, tap: Tap | None = None) -> None:
         self.config = config
         self.tap = tap
-        self.codec = MavCodec(config.sysid, config.compid, signing=config.signing)
+        self.codec = MavCodec(config.sysid, config.compid, signing=config.signing, lean=True)
         self.state = LinkState.WAIT_HEARTBEAT
         self.engaged = config.auto_engage
         self.last_error: str | None = None
@@ -319,7 +327,9 @@ class AgentLink:
         if yaw_rate is None:
             mask |= M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
         thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        msg = self.codec.mav.set_attitude_target_encode(
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+            now_ns,
             self._boot_ms(now_ns),
             self.config.target_sysid,
             self.config.target_compid,
@@ -330,7 +340,6 @@ class AgentLink:
             float(yaw_rate) if yaw_rate is not None else 0.0,
             thrust,
         )
-        self._emit(msg, now_ns)
         self._note_setpoint(now_ns)
         return True
 
@@ -598,6 +607,13 @@ class AgentLink:
             self.statustexts.append((now_ns, int(msg.severity), text.rstrip("\x00")))
 
     # ------------------------------------------------------------------ helpers
+    def _emit_fields(self, msgid: int, now_ns: int, *fields: Any) -> None:
+        """:meth:`_emit` of ``mav.<name>_encode(*fields)``; without a tap, no pymavlink object is built."""
+        if self.tap is None:
+            self._out.append(self.codec.pack(msgid, now_ns, *fields))
+        else:
+            self._emit(getattr(self.codec.mav, spec_encoder_name(msgid))(*fields), now_ns)
+
     def _emit(self, msg: Any, now_ns: int) -> None:
         self._out.append(self.codec.encode(msg, now_ns))
         if self.tap is not None:

@@ -64,7 +64,7 @@ from qmhil.plant import Plant, PlantState, VehicleSensors, state_is_sane
 from qmhil.procs.common import ParamReadback
 from qmhil.recording.topics import RunTopics
 from qmhil.runner.metrics import MetricsAccumulator
-from qmhil.sitl.hil import StreamFramer, hil_messages, motor_commands
+from qmhil.sitl.hil import StreamFramer, hil_frames, motor_commands
 from qmhil.sitl.px4_sitl import bench_trim, mock_config
 
 __all__ = ["MAX_PREROLL_S", "TELEMETRY_TTL_S", "RunResult", "VehicleWires", "run_scenario"]
@@ -108,8 +108,7 @@ class VehicleWires:
 
     def hil_step(self, t_link_ns: int, s: VehicleSensors) -> np.ndarray:
         """Send the HIL pair for ``s`` at ``t_link_ns``; the motor commands of the mock's lockstep answer."""
-        codec = self.hil_codec
-        self.mock.receive_sim(b"".join(codec.encode(m, t_link_ns) for m in hil_messages(codec.mav, t_link_ns, s)))
+        self.mock.receive_sim(hil_frames(self.hil_codec, t_link_ns, s))
         self.pipe.pump(t_link_ns)  # telemetry to the agent; the simulator's bytes land in pipe.other
         time_usec = t_link_ns // 1000
         motor: np.ndarray | None = None
@@ -145,7 +144,7 @@ def vehicle_wires(sc: Scenario, i: int, bench_rate_integrator: tuple[float, floa
                                        endpoints=("api",)))
     link = agent_link(i, AGENT_TELEMETRY_HZ)
     return VehicleWires(i, link, mock, LoopbackLink(link, mock, endpoint="api"), MavCodec(i + 1, _SIM_COMPID),
-                        StreamFramer(MavCodec(i + 1, _SIM_COMPID)))
+                        StreamFramer(MavCodec(i + 1, _SIM_COMPID, lean=True)))
 
 
 def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Callable[[float], None] | None = None,

@@ -19,7 +19,7 @@ import numpy as np
 from qmhil.link.codec import MavCodec, complete_frames_prefix, mavlink
 from qmhil.plant.physics import VehicleSensors
 
-__all__ = ["HOME", "StreamFramer", "armed", "hil_messages", "motor_commands"]
+__all__ = ["HOME", "StreamFramer", "armed", "hil_frames", "hil_messages", "motor_commands"]
 
 HOME = (47.397742, 8.545594, 488.0)
 """Home latitude, longitude (deg) and altitude AMSL (m): PX4 SITL's (and the mock's) default."""
@@ -31,33 +31,52 @@ _FIELDS_ALL = 0x1FFF
 
 def hil_messages(mav: Any, t_ns: int, s: VehicleSensors, home: tuple[float, float, float] = HOME) -> list[Any]:
     """HIL_STATE_QUATERNION then HIL_SENSOR for vehicle sensors ``s`` at ``t_ns`` (simulator clock)."""
+    state, sensor = _hil_fields(t_ns, s, home)
+    return [mav.hil_state_quaternion_encode(*state), mav.hil_sensor_encode(*sensor)]
+
+
+def hil_frames(codec: MavCodec, t_ns: int, s: VehicleSensors, home: tuple[float, float, float] = HOME) -> bytes:
+    """The bytes of :func:`hil_messages` encoded by ``codec`` (same frames, no pymavlink objects)."""
+    state, sensor = _hil_fields(t_ns, s, home)
+    return (codec.pack(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, t_ns, *state)
+            + codec.pack(mavlink.MAVLINK_MSG_ID_HIL_SENSOR, t_ns, *sensor))
+
+
+def _hil_fields(t_ns: int, s: VehicleSensors, home: tuple[float, float, float]
+                ) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """The ``*_encode`` arguments of HIL_STATE_QUATERNION and HIL_SENSOR (Python scalars)."""
     lat0, lon0, alt0 = home
-    p, v = np.asarray(s.p_WB, float), np.asarray(s.v_WB, float)
-    lat = lat0 + math.degrees(float(p[0]) / _EARTH_R)
-    lon = lon0 + math.degrees(float(p[1]) / (_EARTH_R * math.cos(math.radians(lat0))))
-    alt = alt0 - float(p[2])
+    p = np.asarray(s.p_WB, float).tolist()
+    v = np.asarray(s.v_WB, float).tolist()
+    lat = lat0 + math.degrees(p[0] / _EARTH_R)
+    lon = lon0 + math.degrees(p[1] / (_EARTH_R * math.cos(math.radians(lat0))))
+    alt = alt0 - p[2]
     us = int(t_ns // 1000)
-    acc = np.asarray(s.accel_B, float)
-    gyro = np.asarray(s.omega_B, float)
-    acc_mg = np.clip(np.round(acc / _G * 1000.0), -32767, 32767).astype(int)
-    vel_cm = np.clip(np.round(v * 100.0), -32767, 32767).astype(int)
-    state = mav.hil_state_quaternion_encode(
-        us, [float(x) for x in s.q_WB], float(gyro[0]), float(gyro[1]), float(gyro[2]),
+    acc = np.asarray(s.accel_B, float).tolist()
+    gyro = np.asarray(s.omega_B, float).tolist()
+    acc_mg = [_int16(a / _G * 1000.0) for a in acc]
+    vel_cm = [_int16(x * 100.0) for x in v]
+    state = (
+        us, np.asarray(s.q_WB, float).tolist(), gyro[0], gyro[1], gyro[2],
         int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-        int(vel_cm[0]), int(vel_cm[1]), int(vel_cm[2]), 0, 0, int(acc_mg[0]), int(acc_mg[1]), int(acc_mg[2]),
+        vel_cm[0], vel_cm[1], vel_cm[2], 0, 0, acc_mg[0], acc_mg[1], acc_mg[2],
     )  # fmt: skip
     pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-    sensor = mav.hil_sensor_encode(
-        us, float(acc[0]), float(acc[1]), float(acc[2]), float(gyro[0]), float(gyro[1]), float(gyro[2]),
+    sensor = (
+        us, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2],
         0.21, 0.01, 0.43, pressure_hpa, 0.0, alt, 20.0, _FIELDS_ALL, 0,
     )  # fmt: skip
-    return [state, sensor]
+    return state, sensor
+
+
+def _int16(x: float) -> int:
+    """Round half to even, clipped to ±32767 (numpy's round/clip on one float)."""
+    return int(min(max(round(x), -32767), 32767))
 
 
 def motor_commands(msg: Any, n_rotors: int = 4) -> np.ndarray:
     """Motor commands in [0, 1] from HIL_ACTUATOR_CONTROLS (non-finite → 0)."""
-    u = np.asarray(msg.controls[:n_rotors], dtype=float)
-    return np.clip(np.where(np.isfinite(u), u, 0.0), 0.0, 1.0)
+    return np.array([min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0 for u in map(float, msg.controls[:n_rotors])])
 
 
 def armed(msg: Any) -> bool:
