@@ -27,8 +27,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from firmware_mocks.core import quat
-
 __all__ = [
     "AttitudeParams",
     "AttitudeState",
@@ -92,6 +90,26 @@ class AttitudeParams:
             np.asarray(self.rate_int_limit, dtype=float), np.asarray(self.inertia_B, dtype=float))))
 
 
+    @functools.cached_property
+    def _floats(self) -> _GainFloats:
+        """The gains as tuples of Python floats (the step functions' float arithmetic)."""
+        a = self._arrays
+        return _GainFloats(*(tuple(x.tolist()) for x in (a.k_att_eff, a.max_rate, a.kp, a.ki, a.kd, a.int_limit)),
+                           tuple(tuple(r) for r in a.inertia.tolist()), float(self.yaw_weight))
+
+
+@dataclass(frozen=True)
+class _GainFloats:
+    k_att_eff: tuple[float, ...]
+    max_rate: tuple[float, ...]
+    kp: tuple[float, ...]
+    ki: tuple[float, ...]
+    kd: tuple[float, ...]
+    int_limit: tuple[float, ...]
+    inertia: tuple[tuple[float, ...], ...]
+    yaw_weight: float
+
+
 @dataclass(frozen=True)
 class _GainArrays:
     k_att_eff: Vec  # k_att with the yaw gain divided by yaw_weight
@@ -138,30 +156,9 @@ def attitude_rate_setpoint(
     ``yaw_rate_ff`` (rad/s, about world down) is added as a feed-forward; NaN means none.
     A zero or non-finite quaternion gives a zero rate setpoint (never an exception in the loop).
     """
-    try:
-        q = quat.normalize(q_W_B)
-        qd = quat.normalize(q_sp)
-    except ValueError:
-        return np.zeros(3)
-    e_z = quat.to_rotation_matrix(q)[:, 2]
-    e_z_d = quat.to_rotation_matrix(qd)[:, 2]
-    q_tilt = quat.from_two_vectors(e_z, e_z_d)
-    # Reduced target: current attitude tilted onto the desired thrust axis (world-frame rotation).
-    q_red = qd if q_tilt is None else quat.multiply(q_tilt, q)
-    # What is left between q_red and qd is a rotation about the (shared) thrust axis.
-    q_mix = quat.canonical(quat.multiply(quat.conjugate(q_red), qd))
-    yaw_left = 2.0 * float(np.arctan2(q_mix[3], q_mix[0]))
-    w = params.yaw_weight
-    q_target = quat.multiply(q_red, quat.from_axis_angle((0.0, 0.0, 1.0), w * yaw_left))
-
-    q_e = quat.canonical(quat.multiply(quat.conjugate(q), q_target))
-    arrays = params._arrays
-    rate_sp = 2.0 * arrays.k_att_eff * q_e[1:]
-    if np.isfinite(yaw_rate_ff):
-        # World down axis expressed in body: third row of R.
-        rate_sp = rate_sp + quat.to_rotation_matrix(q)[2, :] * float(yaw_rate_ff)
-    lim = arrays.max_rate
-    return np.clip(rate_sp, -lim, lim)
+    rate = _rate_setpoint(np.asarray(q_W_B, dtype=float).tolist(), np.asarray(q_sp, dtype=float).tolist(),
+                          float(yaw_rate_ff), params._floats)
+    return np.zeros(3) if rate is None else np.array(rate)
 
 
 def rate_step(
@@ -177,34 +174,32 @@ def rate_step(
     ``saturated`` is the mixer's flag from the previous step (freezes integrator growth).
     Non-finite inputs or ``dt_s <= 0`` return the unchanged state and zero torque.
     """
-    omega = np.asarray(omega_B, dtype=float).reshape(3)
-    rate_sp = np.asarray(rate_sp_B, dtype=float).reshape(3)
-    if not (np.isfinite(omega).all() and np.isfinite(rate_sp).all() and math.isfinite(dt_s) and dt_s > 0):
+    omega = np.asarray(omega_B, dtype=float).reshape(3).tolist()
+    rate_sp = np.asarray(rate_sp_B, dtype=float).reshape(3).tolist()
+    if not (all(map(math.isfinite, omega)) and all(map(math.isfinite, rate_sp)) and math.isfinite(dt_s)
+            and dt_s > 0):
         return state, np.zeros(3)
-
-    e = rate_sp - omega
+    f = params._floats
+    e = [rate_sp[k] - omega[k] for k in range(3)]
     if state.initialized:
-        alpha = dt_s / (dt_s + 1.0 / (2.0 * np.pi * params.d_lpf_hz))
-        omega_dot_raw = (omega - state.omega_prev_B) / dt_s
-        omega_dot = state.omega_dot_filt_B + alpha * (omega_dot_raw - state.omega_dot_filt_B)
+        alpha = dt_s / (dt_s + 1.0 / (2.0 * math.pi * params.d_lpf_hz))
+        prev = state.omega_prev_B.tolist()
+        filt = state.omega_dot_filt_B.tolist()
+        omega_dot = [filt[k] + alpha * ((omega[k] - prev[k]) / dt_s - filt[k]) for k in range(3)]
     else:
-        omega_dot = np.zeros(3)
-
-    arrays = params._arrays
-    kp, ki, kd, lim = arrays.kp, arrays.ki, arrays.kd, arrays.int_limit
-
-    i_old = state.integrator
-    i_new = i_old + ki * e * dt_s
+        omega_dot = [0.0, 0.0, 0.0]
+    i_old = state.integrator.tolist()
+    i_new = [i_old[k] + f.ki[k] * e[k] * dt_s for k in range(3)]
     if saturated:
-        i_new = np.where(np.abs(i_new) < np.abs(i_old), i_new, i_old)
-    i_new = np.clip(i_new, -lim, lim)
-
-    accel_sp = kp * e + i_new - kd * omega_dot
-    torque = arrays.inertia @ accel_sp
+        i_new = [i_new[k] if abs(i_new[k]) < abs(i_old[k]) else i_old[k] for k in range(3)]
+    i_new = [_clip(i_new[k], f.int_limit[k]) for k in range(3)]
+    acc = [f.kp[k] * e[k] + i_new[k] - f.kd[k] * omega_dot[k] for k in range(3)]
+    j = f.inertia
+    torque = np.array([j[r][0] * acc[0] + j[r][1] * acc[1] + j[r][2] * acc[2] for r in range(3)])
     new_state = AttitudeState(
-        integrator=i_new,
-        omega_prev_B=omega.copy(),
-        omega_dot_filt_B=omega_dot,
+        integrator=np.array(i_new),
+        omega_prev_B=np.array(omega),
+        omega_dot_filt_B=np.array(omega_dot),
         initialized=True,
     )
     return new_state, torque
@@ -227,3 +222,70 @@ def attitude_step(
     rate_sp = attitude_rate_setpoint(q_W_B, q_sp, yaw_rate_ff, params)
     new_state, torque = rate_step(state, omega_B, rate_sp, saturated, params, dt_s)
     return new_state, torque, rate_sp
+
+
+# ------------------------------------------------------------------ float arithmetic (private)
+_Q = tuple[float, float, float, float]
+
+
+def _clip(x: float, lim: float) -> float:
+    """``np.clip(x, -lim, lim)`` on one float (NaN passes)."""
+    x = -lim if x < -lim else x
+    return lim if x > lim else x
+
+
+def _unit(q: list[float]) -> _Q | None:
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-12:
+        return None
+    return w / n, x / n, y / n, z / n
+
+
+def _mul(a: _Q, b: _Q) -> _Q:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _canonical(q: _Q) -> _Q:
+    return (-q[0], -q[1], -q[2], -q[3]) if q[0] < 0.0 else q
+
+
+def _rate_setpoint(q_in: list[float], qd_in: list[float], yaw_rate_ff: float, f: _GainFloats
+                   ) -> list[float] | None:
+    """:func:`attitude_rate_setpoint` on floats (quat's formulas); None for a zero or non-finite quaternion."""
+    q = _unit(q_in)
+    qd = _unit(qd_in)
+    if q is None or qd is None:
+        return None
+    w, x, y, z = q
+    dw, dx, dy, dz = qd
+    # thrust axes: third columns of R(q), R(qd)
+    u0, u1, u2 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+    v0, v1, v2 = 2 * (dx * dz + dw * dy), 2 * (dy * dz - dw * dx), 1 - 2 * (dx * dx + dy * dy)
+    c = u0 * v0 + u1 * v1 + u2 * v2
+    if c < -1.0 + 1e-9:
+        q_red = qd
+    else:
+        t = (1.0 + c, u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0)
+        nt = math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2] + t[3] * t[3])
+        q_red = _mul((t[0] / nt, t[1] / nt, t[2] / nt, t[3] / nt), q)
+    rw, rx, ry, rz = q_red
+    q_mix = _canonical(_mul((rw, -rx, -ry, -rz), qd))
+    h = 0.5 * (f.yaw_weight * (2.0 * math.atan2(q_mix[3], q_mix[0])))
+    q_target = _mul(q_red, (math.cos(h), 0.0, 0.0, math.sin(h)))
+    q_e = _canonical(_mul((w, -x, -y, -z), q_target))
+    k = f.k_att_eff
+    rate = [2.0 * k[0] * q_e[1], 2.0 * k[1] * q_e[2], 2.0 * k[2] * q_e[3]]
+    if math.isfinite(yaw_rate_ff):
+        # World down axis expressed in body: third row of R.
+        row = (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+        rate = [rate[i] + row[i] * yaw_rate_ff for i in range(3)]
+    lim = f.max_rate
+    return [_clip(rate[i], lim[i]) for i in range(3)]

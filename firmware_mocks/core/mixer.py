@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import overload
 
@@ -96,6 +97,12 @@ class RotorGeometry:
         """(pseudo-inverse of the allocation matrix, per-rotor max thrust N, per-rotor curve fraction),
         read-only, built once per geometry (mix runs at the control rate)."""
         return _pinv(self), *_rotor_arrays(self)
+
+    @functools.cached_property
+    def _mix_floats(self) -> tuple[tuple[tuple[float, ...], ...], tuple[float, ...], tuple[float, ...]]:
+        """:attr:`_mix_arrays` as tuples of Python floats (rows of the pseudo-inverse)."""
+        b, f_max, curve = self._mix_arrays
+        return tuple(tuple(r) for r in b.tolist()), tuple(f_max.tolist()), tuple(curve.tolist())
 
     @property
     def max_thrusts_N(self) -> Vec:
@@ -194,8 +201,13 @@ def _thrust_to_command_rotors(thrust_N: Vec, max_thrust_N: Vec, curve_frac: Vec)
     """:func:`thrust_to_command` for per-rotor float arrays (the mixer's call at the control rate): the same
     operations on Python floats, each clip and ``np.where`` written out as numpy's array loops do them
     (NaN passes, ``-0.0`` stays ``-0.0`` against a bound of 0)."""
+    return _thrust_to_command_floats(thrust_N.tolist(), max_thrust_N.tolist(), curve_frac.tolist())
+
+
+def _thrust_to_command_floats(thrust_N: Sequence[float], max_thrust_N: Sequence[float], curve_frac: Sequence[float]
+                              ) -> Vec:
     out = []
-    for t, f_max, a in zip(thrust_N.tolist(), max_thrust_N.tolist(), curve_frac.tolist(), strict=True):
+    for t, f_max, a in zip(thrust_N, max_thrust_N, curve_frac, strict=True):
         f = t / f_max
         f = 0.0 if f < 0.0 else f
         f = 1.0 if f > 1.0 else f
@@ -245,20 +257,27 @@ def mix(
     ``saturated`` is True when any of these reductions was needed; the rate controller uses it to
     freeze its integrator. Non-finite inputs give zero thrust and ``saturated=True``.
     """
-    tau = np.asarray(torque_B, dtype=float).reshape(3)
+    t0, t1, t2 = np.asarray(torque_B, dtype=float).reshape(3).tolist()
     b, f_max, curve = geometry._mix_arrays  # b: n × 4, columns: unit thrust, roll, pitch, yaw
     n = geometry.n_rotors
-    if not (math.isfinite(thrust_total_N) and np.isfinite(tau).all()):
+    if not (math.isfinite(thrust_total_N) and math.isfinite(t0) and math.isfinite(t1) and math.isfinite(t2)):
         zeros = np.zeros(n)
         return zeros, zeros.copy(), True
 
+    # the same arithmetic on Python floats, row by row (b_t, f_rp = b[:, 1:3] @ tau[:2], f_yaw = b[:, 3] τ_z)
+    thrust = float(thrust_total_N)
+    rows, f_max_l, curve_l = geometry._mix_floats
+    f_rp_l = [r[1] * t0 + r[2] * t1 for r in rows]
+    f_yaw_l = [r[3] * t2 for r in rows]
+    exact_l = [f_rp_l[i] + thrust * rows[i][0] + f_yaw_l[i] for i in range(n)]
+    if thrust_total_N >= 0.0 and all(0.0 <= x <= fm for x, fm in zip(exact_l, f_max_l, strict=True)):
+        # feasible: no priorities needed
+        return np.array(exact_l), _thrust_to_command_floats(exact_l, f_max_l, curve_l), False
+
+    tau = np.array([t0, t1, t2])  # the priorities on numpy, as they always were
     b_t = b[:, 0]
     f_rp = b[:, 1:3] @ tau[:2]
     f_yaw = b[:, 3] * tau[2]
-
-    exact = f_rp + float(thrust_total_N) * b_t + f_yaw
-    if thrust_total_N >= 0.0 and (exact >= 0.0).all() and (exact <= f_max).all():  # feasible: no priorities needed
-        return exact, thrust_to_command(exact, f_max, curve), False
 
     # 1. roll/pitch: largest s ∈ [0, 1] for which some collective c keeps s·f_rp + c·b_t in the box.
     s = _max_rp_scale(f_rp, b_t, f_max)
