@@ -1004,9 +1004,10 @@ class Px4Mock:
         )
         self._ctrl_out = out
         self.counters.control_steps += 1
-        m = out.motor_commands_u
-        u = np.clip(np.where(np.isnan(m), 0.0, m), 0.0, 1.0)  # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did)
-        self._actuators = ActuatorControls(t_ns, tuple(u.tolist()), True, self._base_mode())
+        # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did); np.clip's comparisons, so −0.0 stays −0.0
+        u = tuple(0.0 if x != x else (0.0 if x < 0.0 else (1.0 if x > 1.0 else x))
+                  for x in out.motor_commands_u.tolist())
+        self._actuators = ActuatorControls(t_ns, u, True, self._base_mode())
 
     def _current_setpoint(self, t_ns: int, e: VehicleEstimate) -> _Setpoint:
         if self.nav_state == NavState.OFFBOARD and self._offboard_sp is not None:
@@ -1167,31 +1168,40 @@ class Px4Mock:
         mid = msg.get_msgId()
         if mid == M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
             t_ns = int(msg.time_usec) * 1000
-            q = np.asarray(msg.attitude_quaternion, dtype=float)
+            q_l = [float(x) for x in msg.attitude_quaternion]
             lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
-            p = self._ned_from_geodetic(lat, lon, alt)
-            v = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
-            accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) * (_G / 1000.0)
+            p_l = self._ned_from_geodetic_floats(lat, lon, alt)
+            v_l = [float(msg.vx) * 0.01, float(msg.vy) * 0.01, float(msg.vz) * 0.01]
             prev = self._estimate
-            if np.isfinite(q).all() and np.isfinite(p).all() and np.isfinite(v).all():
-                p, v = self._fuse_position(t_ns, q, p, v, prev.accel_B if prev is not None else accel)
+            accel = (prev.accel_B if prev is not None else
+                     np.array([float(msg.xacc), float(msg.yacc), float(msg.zacc)]) * (_G / 1000.0))
+            q = np.array(q_l)
+            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, p_l)) and all(map(math.isfinite, v_l)):
+                p, v = self._fuse_position_floats(t_ns, q_l, p_l, v_l, accel.tolist())
+            else:
+                p, v = np.array(p_l), np.array(v_l)
             self._estimate = VehicleEstimate(
                 t_ns=t_ns,
                 q_WB=q,
-                omega_B=np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float),
+                omega_B=np.array([float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)]),
                 p_WB=p,
                 v_WB=v,
-                accel_B=prev.accel_B if prev is not None else accel,
+                accel_B=accel,
             )
         elif mid == M.MAVLINK_MSG_ID_HIL_SENSOR:
             t_ns = int(msg.time_usec) * 1000
             e = self._estimate
             if e is not None:
                 updated = int(msg.fields_updated)
-                omega = np.array([msg.xgyro, msg.ygyro, msg.zgyro], dtype=float) if updated & 0x38 else e.omega_B
-                accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) if updated & 0x07 else e.accel_B
-                if np.isfinite(omega).all() and np.isfinite(accel).all():
-                    self._estimate = VehicleEstimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel)
+                gyro = (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro))
+                acc = (float(msg.xacc), float(msg.yacc), float(msg.zacc))
+                if ((not updated & 0x38 or all(map(math.isfinite, gyro)))
+                        and (not updated & 0x07 or all(map(math.isfinite, acc)))
+                        and (updated & 0x38 or np.isfinite(e.omega_B).all())
+                        and (updated & 0x07 or np.isfinite(e.accel_B).all())):
+                    omega = np.array(gyro) if updated & 0x38 else e.omega_B
+                    accel_B = np.array(acc) if updated & 0x07 else e.accel_B
+                    self._estimate = VehicleEstimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel_B)
             self.tick(t_ns if now_ns is None else int(now_ns))
             self._send_actuators(int(msg.time_usec))
         elif mid == M.MAVLINK_MSG_ID_HIL_GPS:
@@ -1217,6 +1227,51 @@ class Px4Mock:
         v_hat = v_hat + k * (v_fix - v_hat) + (k * k / dt) * 0.25 * e_p
         self._nav = (t_ns, p_hat, v_hat)
         return p_hat.copy(), v_hat.copy()
+
+    def _fuse_position_floats(self, t_ns: int, q: list[float], p_fix: list[float], v_fix: list[float],
+                              accel_B: list[float]) -> tuple[Vec, Vec]:
+        """:meth:`_fuse_position` on Python floats (the same formulas; the estimator state stays arrays)."""
+        tau = self.config.nav_filter_tau_s
+        nav = self._nav
+        dt = (t_ns - nav[0]) * 1e-9 if nav is not None else -1.0
+        if tau <= 0.0 or nav is None or not 0.0 < dt <= 0.1:  # first fix, a gap or time going back: reset
+            p0, v0 = np.array(p_fix), np.array(v_fix)
+            self._nav = (t_ns, p0.copy(), v0.copy())
+            return p0, v0
+        _, p_arr, v_arr = nav
+        p_hat, v_hat = p_arr.tolist(), v_arr.tolist()
+        w, x, y, z = q
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if not math.isfinite(n) or n < 1e-12:
+            raise ValueError(f"cannot normalise quaternion {np.array(q)!r}")
+        w, x, y, z = w / n, x / n, y / n, z / n
+        r = (
+            (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+        )
+        a0, a1, a2 = accel_B
+        a_w = [r[0][0] * a0 + r[0][1] * a1 + r[0][2] * a2,
+               r[1][0] * a0 + r[1][1] * a1 + r[1][2] * a2,
+               r[2][0] * a0 + r[2][1] * a1 + r[2][2] * a2 + _G]
+        if not all(map(math.isfinite, a_w)):
+            a_w = [0.0, 0.0, 0.0]
+        p_hat = [p_hat[i] + v_hat[i] * dt + 0.5 * a_w[i] * dt * dt for i in range(3)]
+        v_hat = [v_hat[i] + a_w[i] * dt for i in range(3)]
+        k = min(1.0, dt / tau)
+        e_p = [p_fix[i] - p_hat[i] for i in range(3)]
+        p_hat = [p_hat[i] + k * e_p[i] for i in range(3)]
+        gain = (k * k / dt) * 0.25
+        v_hat = [v_hat[i] + k * (v_fix[i] - v_hat[i]) + gain * e_p[i] for i in range(3)]
+        p_new, v_new = np.array(p_hat), np.array(v_hat)
+        self._nav = (t_ns, p_new, v_new)
+        return p_new.copy(), v_new.copy()
+
+    def _ned_from_geodetic_floats(self, lat_deg: float, lon_deg: float, alt_m: float) -> list[float]:
+        c = self.config
+        d_lat = math.radians(lat_deg - c.home_lat_deg)
+        d_lon = math.radians(lon_deg - c.home_lon_deg)
+        return [d_lat * _EARTH_R, d_lon * _EARTH_R * math.cos(math.radians(c.home_lat_deg)), -(alt_m - c.home_alt_m)]
 
     def _send_actuators(self, time_usec: int) -> None:
         a = self._actuators
