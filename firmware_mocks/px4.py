@@ -812,11 +812,13 @@ class Px4Mock:
                 return
         thrust = min(max(thrust, 0.0), 1.0)
         if not mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
-            q = np.asarray(msg.q, dtype=float)
-            if not np.all(np.isfinite(q)):
+            q_l = [float(x) for x in msg.q]
+            if not all(map(math.isfinite, q_l)):
                 self._reject("nonfinite_quaternion", now_ns)
                 return
-            if abs(quat.norm(q) - 1.0) > 1e-3:
+            q = np.array(q_l)
+            q_norm = quat.norm(q)
+            if abs(q_norm - 1.0) > 1e-3:
                 self._reject("nonunit_quaternion", now_ns)
                 return
             yaw_ff = float("nan")
@@ -825,7 +827,7 @@ class Px4Mock:
                 if not math.isfinite(yaw_ff):
                     self._reject("nonfinite_rate", now_ns)
                     return
-            sp = _Setpoint(now_ns, mask, thrust, q_sp=q / quat.norm(q), yaw_rate_ff=yaw_ff)
+            sp = _Setpoint(now_ns, mask, thrust, q_sp=q / q_norm, yaw_rate_ff=yaw_ff)
         elif not mask & (
             M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
         ):

@@ -228,6 +228,7 @@ class AgentLink:
         self._thrust_target: float | None = None
         self._ts_offset: int | None = None
         self._ts_rtt: int | None = None
+        self._mode_cache: tuple[int, str] | None = None
         # setpoint stream
         self._sp_last_ns: int | None = None
         self._sp_start_ns: int | None = None
@@ -279,7 +280,7 @@ class AgentLink:
             system_status=self._system_status,
             armed=self.armed,
             offboard=self.offboard,
-            mode=describe_custom_mode(self._custom_mode) if self._hb_ns is not None else "UNKNOWN",
+            mode=self._mode_text() if self._hb_ns is not None else "UNKNOWN",
             landed_state=self._landed_state,
             q_WB=self._q.copy(),
             omega_B=self._omega.copy(),
@@ -313,12 +314,12 @@ class AgentLink:
             q = np.asarray(q_W_B_desired, dtype=float).reshape(4)
         except (ValueError, TypeError):
             return self._refuse("bad_shape")
-        if not np.all(np.isfinite(q)):
+        q_l = q.tolist()
+        if not all(map(math.isfinite, q_l)):
             return self._refuse("nonfinite_quaternion")
         n = vec_norm(q)
         if abs(n - 1.0) > self.config.quat_reject_tol:
             return self._refuse("nonunit_quaternion")
-        q = q / n
         if not math.isfinite(thrust_norm):
             return self._refuse("nonfinite_thrust")
         if yaw_rate is not None and not math.isfinite(yaw_rate):
@@ -334,7 +335,7 @@ class AgentLink:
             self.config.target_sysid,
             self.config.target_compid,
             mask,
-            [float(x) for x in q],
+            [x / n for x in q_l],
             0.0,
             0.0,
             float(yaw_rate) if yaw_rate is not None else 0.0,
@@ -576,15 +577,17 @@ class AgentLink:
         if mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
             self._on_ack(msg, now_ns)
         elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=float)
-            w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
-            if np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and abs(vec_norm(q) - 1.0) < 0.01:
-                self._q, self._omega, self._att_ns = q / vec_norm(q), w, now_ns
+            q_l = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+            w_l = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, w_l)):
+                q = np.array(q_l)
+                n = vec_norm(q)
+                if abs(n - 1.0) < 0.01:
+                    self._q, self._omega, self._att_ns = q / n, np.array(w_l), now_ns
         elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            p = np.array([msg.x, msg.y, msg.z], dtype=float)
-            v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-            if np.all(np.isfinite(p)) and np.all(np.isfinite(v)):
-                self._p, self._v, self._pos_ns = p, v, now_ns
+            pv = (float(msg.x), float(msg.y), float(msg.z), float(msg.vx), float(msg.vy), float(msg.vz))
+            if all(map(math.isfinite, pv)):
+                self._p, self._v, self._pos_ns = np.array(pv[:3]), np.array(pv[3:]), now_ns
         elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._landed_state = int(msg.landed_state)
         elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
@@ -642,3 +645,10 @@ class AgentLink:
 
     def _mode(self) -> str:
         return describe_custom_mode(self._custom_mode)
+
+    def _mode_text(self) -> str:
+        """:meth:`_mode`, remembered for the last custom_mode (telemetry asks at every agent tick)."""
+        cached = self._mode_cache
+        if cached is None or cached[0] != self._custom_mode:
+            cached = self._mode_cache = (self._custom_mode, describe_custom_mode(self._custom_mode))
+        return cached[1]
