@@ -6,6 +6,7 @@ in, motor commands out, with the mixer's saturation flag fed back to the rate in
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,7 +68,7 @@ def controller_step(
     """
     if (q_sp is None) == (rate_sp_B is None):
         raise ValueError("give exactly one of q_sp or rate_sp_B")
-    thrust_N = thrust_norm_to_newtons(float(thrust_norm), params.geometry) if np.isfinite(thrust_norm) else 0.0
+    thrust_N = thrust_norm_to_newtons(float(thrust_norm), params.geometry) if math.isfinite(thrust_norm) else 0.0
     if q_sp is not None:
         att, torque, rate_sp = attitude_step(
             state.attitude, q_W_B, omega_B, q_sp, yaw_rate_ff, state.saturated, params.attitude, dt_s

@@ -218,7 +218,7 @@ class MavCodec:
         pymavlink message objects, or :class:`LeanMessage` for the lean table if the codec is ``lean``."""
         self.stats.datagrams += 1
         out: list[Any] = []
-        view = memoryview(bytes(data))
+        view = data if type(data) is bytes else bytes(data)
         i, n = 0, len(view)
         while i < n:
             b = view[i]
@@ -245,7 +245,7 @@ class MavCodec:
             if self.lean and b == _V2:
                 spec = _lean_spec(view[i + 7] | (view[i + 8] << 8) | (view[i + 9] << 16))
                 if spec is not None and not view[i + 2] & ~_SIGNED:
-                    lean = self._decode_lean(spec, bytes(view[i : i + length]))
+                    lean = self._decode_lean(spec, view[i : i + length])
                     i += length
                     if lean is not None:
                         out.append(lean)
