@@ -333,6 +333,8 @@ class _Link:
     codec: MavCodec
     intervals_us: dict[int, int]
     next_due_ns: dict[int, int]
+    earliest_due_ns: int | None = None
+    """The earliest of ``next_due_ns`` over the enabled streams after a pass; None: unknown (run a pass)."""
 
 
 # ------------------------------------------------------------------------------------------ the mock
@@ -780,6 +782,7 @@ class Px4Mock:
         else:
             link.intervals_us[mid] = interval
         link.next_due_ns.pop(mid, None)
+        link.earliest_due_ns = None
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, mid: int, endpoint: str, now_ns: int) -> int:
@@ -1052,6 +1055,8 @@ class Px4Mock:
     # ------------------------------------------------------------------ telemetry
     def _emit_telemetry(self, now_ns: int) -> None:
         for name, link in self._links.items():
+            if link.earliest_due_ns is not None and now_ns < link.earliest_due_ns:
+                continue  # nothing due on this link (the pass below would skip every stream)
             for mid, interval in link.intervals_us.items():
                 if interval <= 0:
                     continue
@@ -1063,6 +1068,8 @@ class Px4Mock:
                 link.next_due_ns[mid] = due + step if due + step > now_ns else now_ns + step
                 if fields is not None:
                     self._out.append((name, link.codec.pack(mid, now_ns, *fields)))
+            due_times = [link.next_due_ns[mid] for mid, interval in link.intervals_us.items() if interval > 0]
+            link.earliest_due_ns = min(due_times) if due_times else None
 
     def _message_fields(self, mid: int, now_ns: int) -> tuple[Any, ...] | None:
         """The ``<name>_encode`` arguments of message ``mid`` now, or None if it cannot be sent."""
