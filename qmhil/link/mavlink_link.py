@@ -269,18 +269,21 @@ class AgentLink:
             self._goto(LinkState.IDLE, now_ns)
 
     def telemetry(self, now_ns: int) -> Telemetry:
-        return Telemetry(
+        stats = self.codec.stats
+        hb_ns = self._hb_ns
+        t = object.__new__(Telemetry)  # frozen: filled below without __init__'s per-field object.__setattr__
+        t.__dict__.update(
             t_ns=now_ns,
             state=self.state,
             link_healthy=self.link_healthy(now_ns),
-            heartbeat_ns=self._hb_ns,
+            heartbeat_ns=hb_ns,
             autopilot=self._autopilot,
             base_mode=self._base_mode,
             custom_mode=self._custom_mode,
             system_status=self._system_status,
             armed=self.armed,
             offboard=self.offboard,
-            mode=self._mode_text() if self._hb_ns is not None else "UNKNOWN",
+            mode=self._mode_text() if hb_ns is not None else "UNKNOWN",
             landed_state=self._landed_state,
             q_WB=self._q.copy(),
             omega_B=self._omega.copy(),
@@ -291,12 +294,13 @@ class AgentLink:
             thrust_target_norm=self._thrust_target,
             timesync_offset_ns=self._ts_offset,
             timesync_rtt_ns=self._ts_rtt,
-            bad_packets=self.codec.stats.bad_total,
-            packets_ok=self.codec.stats.frames_ok,
+            bad_packets=stats.bad_total,
+            packets_ok=stats.frames_ok,
             setpoints_sent=self.setpoints_sent,
             setpoints_refused=self.setpoints_refused,
             last_error=self.last_error,
         )
+        return t
 
     def send_attitude_target(
         self,
