@@ -94,7 +94,11 @@ class AttitudeParams:
     def _floats(self) -> _GainFloats:
         """The gains as tuples of Python floats (the step functions' float arithmetic)."""
         a = self._arrays
-        return _GainFloats(*(tuple(x.tolist()) for x in (a.k_att_eff, a.max_rate, a.kp, a.ki, a.kd, a.int_limit)),
+
+        def t(x: Vec) -> tuple[float, ...]:
+            return tuple(x.tolist())
+
+        return _GainFloats(t(a.k_att_eff), t(a.max_rate), t(a.kp), t(a.ki), t(a.kd), t(a.int_limit),
                            tuple(tuple(r) for r in a.inertia.tolist()), float(self.yaw_weight))
 
 
