@@ -1148,14 +1148,14 @@ class Px4Mock:
             return None  # no estimate yet: no state telemetry (PX4 does not publish invalid estimates)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             q, w = e.q_WB, e.omega_B
-            return (ms, *(float(x) for x in q), *(float(x) for x in w))
+            return (ms, *np.asarray(q, dtype=float).tolist(), *np.asarray(w, dtype=float).tolist())
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             roll, pitch, yaw = quat.euler_zyx(e.q_WB)
             w = e.omega_B
             return (ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p, v = e.p_WB, e.v_WB
-            return (ms, *(float(x) for x in p), *(float(x) for x in v))
+            return (ms, *np.asarray(p, dtype=float).tolist(), *np.asarray(v, dtype=float).tolist())
         if mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
             r = quat.to_rotation_matrix(e.q_WB)
             mag_B = r.T @ np.array([0.21, 0.01, 0.43])

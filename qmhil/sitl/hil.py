@@ -54,8 +54,9 @@ def _hil_fields(t_ns: int, s: VehicleSensors, home: tuple[float, float, float]
     us = int(t_ns // 1000)
     acc = np.asarray(s.accel_B, float).tolist()
     gyro = np.asarray(s.omega_B, float).tolist()
-    acc_mg = [_int16(a / _G * 1000.0) for a in acc]
-    vel_cm = [_int16(x * 100.0) for x in v]
+    # round half to even, clipped to ±32767 (numpy's round/clip on one float)
+    acc_mg = [int(min(max(round(a / _G * 1000.0), -32767), 32767)) for a in acc]
+    vel_cm = [int(min(max(round(x * 100.0), -32767), 32767)) for x in v]
     state = (
         us, np.asarray(s.q_WB, float).tolist(), gyro[0], gyro[1], gyro[2],
         int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
@@ -67,11 +68,6 @@ def _hil_fields(t_ns: int, s: VehicleSensors, home: tuple[float, float, float]
         0.21, 0.01, 0.43, pressure_hpa, 0.0, alt, 20.0, _FIELDS_ALL, 0,
     )  # fmt: skip
     return state, sensor
-
-
-def _int16(x: float) -> int:
-    """Round half to even, clipped to ±32767 (numpy's round/clip on one float)."""
-    return int(min(max(round(x), -32767), 32767))
 
 
 def motor_commands(msg: Any, n_rotors: int = 4) -> np.ndarray:
