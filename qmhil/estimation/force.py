@@ -151,6 +151,10 @@ class KalmanForceEstimator:
         p = self.params
         self._P0 = np.diag([p.p0_f_N2, p.p0_fdot_N2_s2])
         self._R = {p.r_ft_N2: np.eye(1) * p.r_ft_N2, p.r_residual_N2: np.eye(1) * p.r_residual_N2}
+        # filterpy's covariance results by the exact bits of their input covariance (see _shared_cov)
+        self._shared_memo: dict[Any, Any] = {}
+        self._predict_memo: dict[bytes, Vec] = {}
+        self._update_memo: dict[tuple[bytes, float], tuple[tuple[float, float], Vec]] = {}
 
     def init_state(self) -> KalmanForceState:
         p = self.params
@@ -171,117 +175,209 @@ class KalmanForceEstimator:
     ) -> tuple[KalmanForceState, ForceEstimate]:
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+        z_ft, bad_ft = _finite_or_none(ft_meas_W)
+        z_res, bad_res = _finite_or_none(residual_meas_W)
+        new_state, f, fdot = self.step_floats(state, z_ft, z_res, bad_ft + bad_res, dt_s)
+        return new_state, ForceEstimate(f_W=_frozen_floats(f), fdot_W=_frozen_floats(fdot))
+
+    def step_floats(
+        self,
+        state: KalmanForceState,
+        z_ft: list[float] | None,
+        z_res: list[float] | None,
+        n_bad: int,
+        dt_s: float,
+    ) -> tuple[KalmanForceState, list[float], list[float]]:
+        """:meth:`step` on measurements already checked (3 finite floats, or None; ``n_bad`` of them were
+        non-finite): the new state and the estimate as floats (the state's own arrays hold the same numbers)."""
+        if not (math.isfinite(dt_s) and dt_s >= 0.0):
+            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
         p = self.params
-        if math.isclose(dt_s, p.dt_nominal_s, rel_tol=1e-9, abs_tol=0.0):
+        nominal = math.isclose(dt_s, p.dt_nominal_s, rel_tol=1e-9, abs_tol=0.0)
+        if nominal:
             F, Q = self._F_nominal, self._Q_nominal
         else:
             F, Q = constant_rate_model(dt_s, p.q_N2_s3)
-
-        n_nonfinite = state.n_nonfinite
-        z_ft, bad = _finite_or_none(ft_meas_W)
-        n_nonfinite += bad
-        z_res, bad = _finite_or_none(residual_meas_W)
-        n_nonfinite += bad
-
-        P0 = self._P0
-        R_of = self._R
-        kf = self._kf
-        fast = self._shared_covariance_step(state, F, Q, z_ft, z_res, n_nonfinite)
+        n_nonfinite = state.n_nonfinite + n_bad
+        fast = self._shared_covariance_step(state, F, Q, nominal, z_ft, z_res, n_nonfinite)
         if fast is not None:
             return fast
-        f_new = np.empty(3)
-        fdot_new = np.empty(3)
+        return self._per_axis_step(state, F, Q, nominal, z_ft, z_res, n_nonfinite)
+
+    def _per_axis_step(
+        self,
+        state: KalmanForceState,
+        F: Vec,
+        Q: Vec,
+        nominal: bool,
+        z_ft: list[float] | None,
+        z_res: list[float] | None,
+        n_nonfinite: int,
+    ) -> tuple[KalmanForceState, list[float], list[float]]:
+        """Each axis on its own: predict, then per measurement the gate, a reset after too many gated
+        samples in a row, and the update. The covariances go through filterpy (:meth:`_predict_cov`,
+        :meth:`_update_cov`); the state vector's arithmetic is filterpy's on floats."""
+        p = self.params
+        P0 = self._P0
+        (f00, f01), (f10, f11) = F.tolist()
+        f_old, fdot_old = state.f_W.tolist(), state.fdot_W.tolist()
+        f_new = [0.0, 0.0, 0.0]
+        fdot_new = [0.0, 0.0, 0.0]
         P_new = np.empty((3, 2, 2))
         gated_in_row = np.array(state.gated_in_row, dtype=np.int64)
         n_gated = state.n_gated
         for axis in range(3):
-            kf.x = np.array([[state.f_W[axis]], [state.fdot_W[axis]]])
-            kf.P = np.array(state.P[axis], dtype=float)
-            kf.predict(F=F, Q=Q)
+            x0, x1 = f_old[axis], fdot_old[axis]
+            x0, x1 = f00 * x0 + f01 * x1, f10 * x0 + f11 * x1  # x = F x
+            P = self._predict_cov(np.array(state.P[axis], dtype=float), F, Q, nominal)
             for channel, (z, r) in enumerate(((z_ft, p.r_ft_N2), (z_res, p.r_residual_N2))):
                 if z is None:
                     continue
-                innovation = float(z[axis] - kf.x[0, 0])
-                s = float(kf.P[0, 0]) + r
+                innovation = z[axis] - x0
+                s = float(P[0, 0]) + r
                 if p.gate_nis is not None and innovation * innovation / s > p.gate_nis:
                     gated_in_row[channel, axis] += 1
                     if gated_in_row[channel, axis] < p.reacquire_after_n:
                         n_gated += 1
                         continue
                     # The gate has fired too often in a row: the force has changed, not spiked.
-                    kf.P = P0.copy()
+                    P = P0
                 gated_in_row[channel, axis] = 0
-                # R and H passed: filterpy then takes z as the (1, 1) column it is (no reshape, no eye(1) * r)
-                kf.update(np.array([[z[axis]]]), R=R_of[r], H=kf.H)
-            x = np.asarray(kf.x, dtype=float).reshape(2)
-            P_axis = np.asarray(kf.P, dtype=float)
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P_axis))):  # pragma: no cover - defensive
-                x = np.array([state.f_W[axis], state.fdot_W[axis]])
-                P_axis = P0.copy()
-            f_new[axis], fdot_new[axis] = x
-            P_new[axis] = 0.5 * (P_axis + P_axis.T)
+                (k0, k1), P = self._update_cov(P, r)
+                y = z[axis] - x0
+                x0, x1 = x0 + k0 * y, x1 + k1 * y  # x = x + K y
+            if not (math.isfinite(x0) and math.isfinite(x1) and bool(np.isfinite(P).all())):  # pragma: no cover
+                x0, x1 = f_old[axis], fdot_old[axis]  # defensive
+                P = P0
+            f_new[axis], fdot_new[axis] = x0, x1
+            P_new[axis] = 0.5 * (P + P.T)
 
         new_state = KalmanForceState(
-            f_W=_frozen(f_new),
-            fdot_W=_frozen(fdot_new),
+            f_W=_frozen_floats(f_new),
+            fdot_W=_frozen_floats(fdot_new),
             P=_frozen(P_new),
             gated_in_row=_frozen(gated_in_row),
             n_nonfinite=n_nonfinite,
             n_gated=n_gated,
         )
-        return new_state, ForceEstimate(f_W=_frozen(f_new.copy()), fdot_W=_frozen(fdot_new.copy()))
-
+        return new_state, f_new, fdot_new
 
     def _shared_covariance_step(
         self,
         state: KalmanForceState,
         F: Vec,
         Q: Vec,
-        z_ft: Vec | None,
-        z_res: Vec | None,
+        nominal: bool,
+        z_ft: list[float] | None,
+        z_res: list[float] | None,
         n_nonfinite: int,
-    ) -> tuple[KalmanForceState, ForceEstimate] | None:
-        """The common case in one filterpy predict/update: the three axes share one model, one R and
-        (while no axis has been gated) one covariance, so one gain serves all three. Returns None when
-        an axis needs the per-axis path (gating, a reset, or diverged covariances)."""
-        p = self.params
-        P_all = state.P
-        # after a gated sample the axes' covariances differ, then re-converge along the same Riccati
-        # recursion: share again once they agree to 1e-9 (relative)
-        tol = 1e-12 + 1e-9 * float(np.abs(P_all[0]).max())
-        shared = float(np.abs(P_all[1:] - P_all[0]).max()) <= tol
-        if np.any(state.gated_in_row) or not shared:
+    ) -> tuple[KalmanForceState, list[float], list[float]] | None:
+        """The common case: the three axes share one model, one R and (while no axis has been gated) one
+        covariance, so one gain serves all three. Returns None when an axis needs the per-axis path
+        (gating, a reset, or diverged covariances)."""
+        if state.gated_in_row.any():
             return None
-        kf = self._kf
-        kf.x = np.array([[state.f_W[0]], [state.fdot_W[0]]])
-        kf.P = np.array(P_all[0], dtype=float)
-        kf.predict(F=F, Q=Q)
-        X = F @ np.vstack([state.f_W, state.fdot_W])  # 2 × 3, the predicted state of every axis
-        for z, r in ((z_ft, p.r_ft_N2), (z_res, p.r_residual_N2)):
+        cov = self._shared_cov(state.P, F, Q, nominal, z_ft is not None, z_res is not None)
+        if cov is None:
+            return None
+        gains, P_stack, P_finite = cov
+        (f00, f01), (f10, f11) = F.tolist()
+        f, fdot = state.f_W.tolist(), state.fdot_W.tolist()
+        x0 = [f00 * f[a] + f01 * fdot[a] for a in range(3)]  # the predicted state of every axis
+        x1 = [f10 * f[a] + f11 * fdot[a] for a in range(3)]
+        gate = self.params.gate_nis
+        for z, s_cov, k0, k1 in ((z_ft, *gains[0]), (z_res, *gains[1])):
             if z is None:
                 continue
-            innov = z - X[0]
-            s_cov = float(kf.P[0, 0]) + r
-            if p.gate_nis is not None and float(np.max(innov * innov)) / s_cov > p.gate_nis:
+            innov = [z[0] - x0[0], z[1] - x0[1], z[2] - x0[2]]
+            if gate is not None and max(e * e for e in innov) / s_cov > gate:
                 return None
-            kf.x = np.array([[X[0, 0]], [X[1, 0]]])
-            kf.update(np.array([[z[0]]]), R=self._R[r], H=kf.H)
-            K = np.asarray(kf.K, dtype=float).reshape(2, 1)
-            X = X + K @ innov.reshape(1, 3)
-        P_axis = np.asarray(kf.P, dtype=float)
-        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(P_axis))):  # pragma: no cover - defensive
+            x0 = [x0[a] + k0 * innov[a] for a in range(3)]
+            x1 = [x1[a] + k1 * innov[a] for a in range(3)]
+        if not (P_finite and all(map(math.isfinite, x0)) and all(map(math.isfinite, x1))):  # pragma: no cover
             return None
-        P_axis = 0.5 * (P_axis + P_axis.T)
-        f_new, fdot_new = X[0].copy(), X[1].copy()
         new_state = KalmanForceState(
-            f_W=_frozen(f_new),
-            fdot_W=_frozen(fdot_new),
-            P=_frozen(np.stack([P_axis, P_axis, P_axis])),
+            f_W=_frozen_floats(x0),
+            fdot_W=_frozen_floats(x1),
+            P=P_stack,
             gated_in_row=state.gated_in_row,
             n_nonfinite=n_nonfinite,
             n_gated=state.n_gated,
         )
-        return new_state, ForceEstimate(f_W=_frozen(f_new.copy()), fdot_W=_frozen(fdot_new.copy()))
+        return new_state, x0, x1
+
+    def _shared_cov(
+        self, P_all: Vec, F: Vec, Q: Vec, nominal: bool, has_ft: bool, has_res: bool
+    ) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bool] | None:
+        """The shared path's covariance part, through filterpy: None if the axes' covariances differ,
+        else per measurement channel (F/T, residual) the innovation variance S and the gain K, the
+        posterior covariance stacked for the three axes (read-only) and whether it is finite.
+
+        The gain and the covariance do not depend on the measurements or the state, only on the prior
+        covariance: for the nominal step the answer is memoised by the prior's exact bits, so filterpy
+        runs while the Riccati recursion moves (after start-up or a reset) and not once it has reached
+        its fixed point, where every tick would recompute the same numbers."""
+        key = (P_all.tobytes(), has_ft, has_res) if nominal else None
+        if key is not None:
+            hit = self._shared_memo.get(key, _MISS)
+            if hit is not _MISS:
+                return hit  # type: ignore[no-any-return]
+        # after a gated sample the axes' covariances differ, then re-converge along the same Riccati
+        # recursion: share again once they agree to 1e-9 (relative)
+        tol = 1e-12 + 1e-9 * float(np.abs(P_all[0]).max())
+        result: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bool] | None = None
+        if float(np.abs(P_all[1:] - P_all[0]).max()) <= tol:
+            p = self.params
+            kf = self._kf
+            kf.x = np.zeros((2, 1))  # the covariance part does not depend on x or z
+            kf.P = np.array(P_all[0], dtype=float)
+            kf.predict(F=F, Q=Q)
+            gains = [(math.nan, 0.0, 0.0), (math.nan, 0.0, 0.0)]
+            for channel, (present, r) in enumerate(((has_ft, p.r_ft_N2), (has_res, p.r_residual_N2))):
+                if not present:
+                    continue
+                s_cov = float(kf.P[0, 0]) + r
+                kf.update(np.zeros((1, 1)), R=self._R[r], H=kf.H)
+                k0, k1 = np.asarray(kf.K, dtype=float).reshape(2).tolist()
+                gains[channel] = (s_cov, k0, k1)
+            P_axis = np.asarray(kf.P, dtype=float)
+            finite = bool(np.isfinite(P_axis).all())
+            P_axis = 0.5 * (P_axis + P_axis.T)
+            result = ((gains[0], gains[1]), _frozen(np.stack([P_axis, P_axis, P_axis])), finite)
+        if key is not None:
+            _memo_put(self._shared_memo, key, result)
+        return result
+
+    def _predict_cov(self, P: Vec, F: Vec, Q: Vec, nominal: bool) -> Vec:
+        """filterpy's predicted covariance F P Fᵀ + Q (memoised by P's bits for the nominal step)."""
+        key = P.tobytes() if nominal else None
+        if key is not None and (hit := self._predict_memo.get(key)) is not None:
+            return hit
+        kf = self._kf
+        kf.x = np.zeros((2, 1))
+        kf.P = P.copy()
+        kf.predict(F=F, Q=Q)
+        out = np.asarray(kf.P, dtype=float).copy()
+        out.flags.writeable = False
+        if key is not None:
+            _memo_put(self._predict_memo, key, out)
+        return out
+
+    def _update_cov(self, P: Vec, r: float) -> tuple[tuple[float, float], Vec]:
+        """filterpy's gain and posterior covariance of a scalar measurement of variance ``r`` (memoised)."""
+        key = (P.tobytes(), r)
+        if (hit := self._update_memo.get(key)) is not None:
+            return hit
+        kf = self._kf
+        kf.x = np.zeros((2, 1))
+        kf.P = np.array(P, dtype=float)
+        kf.update(np.zeros((1, 1)), R=self._R[r], H=kf.H)
+        k0, k1 = np.asarray(kf.K, dtype=float).reshape(2).tolist()
+        out = np.asarray(kf.P, dtype=float).copy()
+        out.flags.writeable = False
+        result = ((k0, k1), out)
+        _memo_put(self._update_memo, key, result)
+        return result
 
 
 # --------------------------------------------------------------------------------------------------
@@ -320,6 +416,7 @@ class LowPassForceEstimator:
 
     def __init__(self, T_s: float = 0.5) -> None:
         self.params = LowPassForceParams(T_s=T_s)
+        self._c_dt, self._c = math.nan, math.nan  # the gain 1 − e^(−dt/T) of the last dt
 
     def init_state(self) -> LowPassForceState:
         return LowPassForceState(y_W=_frozen(np.zeros(3)), u_W=_frozen(np.zeros(3)))
@@ -333,14 +430,29 @@ class LowPassForceEstimator:
     ) -> tuple[LowPassForceState, ForceEstimate]:
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
-        T = self.params.T_s
         z, bad = _finite_or_none(ft_meas_W)
-        u = state.u_W if z is None else z
-        y = state.y_W + (-math.expm1(-dt_s / T)) * (u - state.y_W)
+        new_state, y, ydot = self.step_floats(state, z, bad, dt_s)
+        return new_state, ForceEstimate(f_W=new_state.y_W, fdot_W=_frozen_floats(ydot))
+
+    def step_floats(
+        self, state: LowPassForceState, z: list[float] | None, n_bad: int, dt_s: float
+    ) -> tuple[LowPassForceState, list[float], list[float]]:
+        """:meth:`step` on a measurement already checked (3 finite floats or None): the new state, the
+        output and its rate as floats (the state's ``y_W`` holds the same numbers, read-only)."""
+        if not (math.isfinite(dt_s) and dt_s >= 0.0):
+            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+        T = self.params.T_s
+        if dt_s != self._c_dt:
+            self._c_dt, self._c = dt_s, -math.expm1(-dt_s / T)
+        c = self._c
+        y0 = state.y_W.tolist()
+        u = state.u_W.tolist() if z is None else z
+        y = [y0[a] + c * (u[a] - y0[a]) for a in range(3)]
         new_state = LowPassForceState(
-            y_W=_frozen(y), u_W=_frozen(u.copy()), n_nonfinite=state.n_nonfinite + bad
+            y_W=_frozen_floats(y), u_W=state.u_W if z is None else _frozen_floats(u),
+            n_nonfinite=state.n_nonfinite + n_bad,
         )
-        return new_state, ForceEstimate(f_W=_frozen(y.copy()), fdot_W=_frozen((u - y) / T))
+        return new_state, y, [(u[a] - y[a]) / T for a in range(3)]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -358,11 +470,28 @@ def _frozen(a: NDArray[Any]) -> NDArray[Any]:
     return a
 
 
-def _finite_or_none(meas: ArrayLike | None) -> tuple[Vec | None, int]:
-    """The measurement as a (3,) float array, or None if absent; the int is 1 if it was non-finite."""
+def _frozen_floats(values: list[float]) -> Vec:
+    """A read-only float64 array of ``values``."""
+    a = np.array(values, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+_MISS = object()
+_MEMO_MAX = 50_000  # entries per memo; a transient of the Riccati recursion takes a few hundred
+
+
+def _memo_put(memo: dict[Any, Any], key: Any, value: Any) -> None:
+    if len(memo) >= _MEMO_MAX:
+        memo.clear()
+    memo[key] = value
+
+
+def _finite_or_none(meas: ArrayLike | None) -> tuple[list[float] | None, int]:
+    """The measurement as 3 floats, or None if absent; the int is 1 if it was non-finite (then None)."""
     if meas is None:
         return None, 0
-    z = np.asarray(meas, dtype=float).reshape(3)
-    if not np.all(np.isfinite(z)):
+    z = np.asarray(meas, dtype=float).reshape(3).tolist()
+    if not (math.isfinite(z[0]) and math.isfinite(z[1]) and math.isfinite(z[2])):
         return None, 1
     return z, 0
