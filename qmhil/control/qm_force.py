@@ -16,14 +16,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
 from qmhil.config import AgentGains, VehicleConfig
-from qmhil.model.qm import Decomposition, QMModel, build_qm_model, decompose
-from qmhil.model.rotors import RotorLayout, rotor_layout, thrust_to_command
-from qmhil.rotations import cross3, quat_to_rot, rot_to_quat, rot_to_rpy, vec_norm
+from qmhil.control import _kernel as K
+from qmhil.model.qm import BASE_JOINT, Decomposition, QMModel, build_qm_model, decompose
+from qmhil.model.rotors import RotorLayout, rotor_layout
 
 __all__ = [
     "Telemetry",
@@ -35,10 +37,7 @@ __all__ = [
 ]
 
 Arr = NDArray[np.float64]
-_E3 = np.array([0.0, 0.0, 1.0])
-_G_W = np.array([0.0, 0.0, 9.81])
-_I3 = np.eye(3)
-_I3.flags.writeable = False
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 @dataclass(frozen=True)
@@ -124,15 +123,56 @@ class QMForceController:
         self._eye_arm = np.eye(self.n_arm)
         # σ_max: the best manipulability over a grid of arm postures (level base)
         self.sigma_max = self._sigma_max()
+        # the compiled tick (qmhil/control/_kernel.py): its parameter vector and Pinocchio's (q, v) buffers
+        g = gains
+        prm = np.zeros(K.P_SIZE + self.n_arm)
+        prm[K.P_DT] = dt_s
+        prm[K.P_A_F] = 1.0 - math.exp(-2.0 * math.pi * g.fdot_filter_hz * dt_s)
+        prm[K.P_A_PHI] = 1.0 - math.exp(-2.0 * math.pi * 15.0 * dt_s)
+        prm[K.P_K1], prm[K.P_K2] = g.k1_m_per_Ns, g.k2_m_per_Ns2
+        prm[K.P_BETA], prm[K.P_GAMMA], prm[K.P_EPS] = g.beta_per_s, g.gamma_m_per_Ns2, g.epsilon_per_s
+        prm[K.P_KP] = g.position_gain_per_s2
+        prm[K.P_OM_MIN], prm[K.P_OM_MAX] = g.omega_c_min_rad_s, g.omega_c_max_rad_s
+        prm[K.P_KS], prm[K.P_KD] = g.posture_stiffness, g.posture_damping
+        prm[K.P_MAX_TILT] = g.max_tilt_rad
+        prm[K.P_SIN_TILT], prm[K.P_COS_TILT] = math.sin(g.max_tilt_rad), math.cos(g.max_tilt_rad)
+        prm[K.P_TANGENT_HOLD] = g.tangent_hold_per_s
+        prm[K.P_CFU] = 1.0 if g.centroid_feedback_unactuated else 0.0
+        prm[K.P_YAW_GAIN], prm[K.P_YAW_MAX] = g.yaw_tangent_gain, g.yaw_tangent_max_rad
+        prm[K.P_SIGMA_MAX] = self.sigma_max
+        prm[K.P_THRUST_MAX] = self.thrust_max_N
+        prm[K.P_ROTOR_MAX] = self.rotors.max_thrust_N
+        prm[K.P_CURVE_A] = self.rotors.curve_quadratic_frac
+        prm[K.P_GRAV_X:K.P_GRAV_Z + 1] = np.asarray(self.qm.model.gravity.linear, dtype=float)
+        prm[K.P_SIZE:] = self._torque_limits
+        self._prm = prm
+        self._x_cmd, self.x_size = K.x_layout(self.n_arm)
+        self._out_size = K.out_size(self.n_arm)
+        qv = np.zeros((2, self.qm.nv))
+        self._q, self._v = qv[0], qv[1]
+        self._zero_v = np.zeros(self.qm.nv)
+        self._last: tuple[ControllerState, Arr] | None = None  # the last tick's state and its vector
 
     # --------------------------------------------------------------------------------------------
     def generalized_state(self, tm: Telemetry) -> tuple[Arr, Arr]:
-        R = quat_to_rot(tm.q_WB)
-        rpy = rot_to_rpy(R)
-        rates = zyx_rates_from_body_rates(rpy, tm.omega_B)
-        q = np.concatenate([tm.p_WB, [rpy[2], rpy[1], rpy[0]], tm.theta])
-        v = np.concatenate([tm.v_WB, [rates[2], rates[1], rates[0]], tm.theta_dot])
+        """Pinocchio's (q, v) of the telemetry: ZYX angles of the attitude, their rates, the arm."""
+        x = np.concatenate([tm.q_WB, tm.omega_B, tm.p_WB, tm.v_WB, tm.theta, tm.theta_dot]).astype(float)
+        if x.shape != (13 + 2 * self.n_arm,):
+            raise ValueError(f"telemetry of {x.size} values for a {self.n_arm}-joint arm")
+        q, v = np.empty(self.qm.nv), np.empty(self.qm.nv)
+        K.generalized_state(x, self.n_arm, q, v)
         return q, v
+
+    def input_vector(self, tm: Telemetry, sp: ForceSetpoint | Any) -> Arr:
+        """Telemetry and setpoint as the compiled tick takes them (any object with ForceSetpoint's fields
+        will do, e.g. the supervisor's VehicleCommand); not checked for finiteness."""
+        x = np.concatenate((tm.q_WB, tm.omega_B, tm.p_WB, tm.v_WB, tm.theta, tm.theta_dot, sp.f_e_d_W, sp.p_o_W,
+                            sp.v_o_W, sp.a_o_W, sp.n_W, sp.p_ref_W, sp.v_ref_W))
+        if x.dtype != np.float64:
+            x = x.astype(np.float64)
+        if x.shape != (self.x_size,):
+            raise ValueError(f"telemetry and setpoint of {x.size} values, expected {self.x_size}")
+        return x
 
     def ee_rotation(self) -> Arr:
         """World rotation of the end-effector frame at the last :func:`decompose` call."""
@@ -160,94 +200,63 @@ class QMForceController:
 
     def step(self, st: ControllerState, tm: Telemetry, sp: ForceSetpoint, f_hat_W: Arr, fdot_hat_W: Arr,
              d: Decomposition | None = None) -> tuple[ControllerState, ControllerOutput]:
-        """One agent tick. ``f_hat_W`` / ``fdot_hat_W``: the force estimator's output (world frame)."""
-        g = self.gains
-        dt = self.dt_s
-        if d is None:
-            d = self.decompose(tm)
-        m_L = d.m_L
-        # desired-force rate, filtered finite difference of the received setpoints
-        a_f = 1.0 - math.exp(-2.0 * math.pi * g.fdot_filter_hz * dt)
-        fdot_d = st.fdot_d + a_f * ((sp.f_e_d_W - st.f_d_prev) / dt - st.fdot_d)
-        # admittance (12)
-        e_f = f_hat_W - sp.f_e_d_W
-        # Tangential impedance (ours): in the contact's tangent plane the admittance keeps its force
-        # feedback k1·e_f but drops the integral and adds a pull toward the contact point of the object's
-        # *reference* pose, i.e. a spring of stiffness k_h/k1 around it with the desired force as
-        # feed-forward. Force-controlled point contacts squeezing an object give it a negative rotational
-        # stiffness (≈ Σ f_n r); without a tangential spring the object's attitude is not held.
-        # Along the normal the law is the paper's PI admittance (12). Zero gain = (12) everywhere.
-        n = sp.n_W
-        if g.tangent_hold_per_s > 0.0:
-            P_n = np.outer(n, n)
-            P_t = _I3 - P_n
-        else:
-            P_n, P_t = np.eye(3), np.zeros((3, 3))
-        e_f_n = P_n @ e_f
-        int_e_f = np.clip(st.int_e_f + e_f_n * dt, -20.0, 20.0)
-        v_e_d = g.k1_m_per_Ns * e_f + g.k2_m_per_Ns2 * int_e_f + P_n @ sp.v_o_W
-        acc_hat = g.k1_m_per_Ns * (fdot_hat_W - fdot_d) + g.k2_m_per_Ns2 * e_f_n + P_n @ sp.a_o_W
-        if g.tangent_hold_per_s > 0.0:
-            v_e_d = v_e_d + P_t @ (g.tangent_hold_per_s * (sp.p_ref_W - st.p_e_d_W) + sp.v_ref_W)
-            acc_hat = acc_hat + P_t @ sp.a_o_W
-        p_e_d = st.p_e_d_W + v_e_d * dt
-        e_p = d.p_e_W - p_e_d
-        e_p_dot = d.v_e_W - v_e_d
-        B = d.B
-        B_th = B[:, 3:]
-        d_int = d.p_e_W - d.p_L_W
-        d_int_dot = B @ d.rdot  # d/dt (p_e − p_L)
-        e_p_raw = e_p
-        if g.centroid_feedback_unactuated:
-            # Directions the arm cannot actuate (for a 2-DOF planar arm: normal to its plane) — ours.
-            # There the end-effector moves relative to the centroid only through the base attitude, and
-            # the attitude is the very actuator of the centroid's lateral force: tilting to push one way
-            # first swings an end-effector hanging below the base the other way. Feeding that swing back
-            # through τ_L^d is non-minimum phase; it drove a ~1.3 Hz roll/yaw mode of team and object
-            # that caused every slip we saw. There the feedback sees p_L + d_nom, the end-effector
-            # where the posture sub-task ζ(r) holds it; the admittance and the force loop are unchanged.
-            P_u = self._unactuated_projector(B_th)
-            e_p = e_p - P_u @ (d_int - st.d_nom_W)
-            e_p_dot = e_p_dot - P_u @ d_int_dot
-        # manipulability-adaptive split (20)
-        sigma = min(max(d.sigma, 0.0), self.sigma_max)
-        omega_c = g.omega_c_min_rad_s + (g.omega_c_max_rad_s - g.omega_c_min_rad_s) * (1.0 - sigma / self.sigma_max)
-        lpf = st.lpf_acc + (1.0 - math.exp(-omega_c * dt)) * (acc_hat - st.lpf_acc)
-        # ζ(r) (ours): hold the internal displacement p_e − p_L (a function of r only) at its nominal
-        # value in the world: keeps the arm's posture, away from singularity, and the base at its
-        # standoff from the object, whichever way the attitude loop has tilted the base.
-        zeta = g.posture_stiffness * (st.d_nom_W - d_int) - g.posture_damping * d_int_dot
-        fb = -g.beta_per_s * e_p_dot - g.position_gain_per_s2 * e_p
-        tau_L_d = d.g_L + m_L * (lpf + fb - zeta) - f_hat_W
-        # attitude + thrust from τ_L^d
-        R = d.R_WB
-        yaw_cmd = sp.yaw_d_rad
-        if g.yaw_tangent_gain > 0.0:
-            yaw_cmd += self._yaw_correction(B_th, e_p_raw, d.p_e_W - tm.p_WB)
-        R_d = self._attitude_from_thrust(tau_L_d, yaw_cmd)
-        thrust = float(max(-tau_L_d @ (R @ _E3), 0.0))
-        thrust = min(thrust, self.thrust_max_N)
-        thrust_norm = float(thrust_to_command(thrust / 4.0, self.rotors))
-        # arm (21): B r̈ = a_E given the thrust actually applied and the measured base motion
-        a_e = acc_hat + fb + g.gamma_m_per_Ns2 * (e_f + g.epsilon_per_s * int_e_f)
-        tau_L = -st.thrust_N * (R @ _E3)
-        a_E = a_e - (tau_L + f_hat_W - d.g_L) / m_L - d.Bdot_rdot
-        phi_dot = d.rdot[:3]
-        a_phi = 1.0 - math.exp(-2.0 * math.pi * 15.0 * dt)
-        phi_ddot = st.phi_ddot + a_phi * ((phi_dot - st.phi_dot_prev) / dt - st.phi_ddot)
-        rhs = a_E - B[:, :3] @ phi_ddot
-        lam2 = 1e-4
-        theta_ddot = np.linalg.solve(B_th.T @ B_th + lam2 * self._eye_arm, B_th.T @ rhs)
-        r_ddot = np.concatenate([phi_ddot, theta_ddot])
-        f_E = B.T @ f_hat_W
-        tau_E = d.M_E @ r_ddot + d.C_E_rdot - f_E
-        tau_joint = tau_E[3:] + d.J_com_r[:, 3:].T @ tau_L
-        tau_joint = np.clip(tau_joint, -self._torque_limits, self._torque_limits)
-        new = ControllerState(p_e_d, int_e_f, lpf, np.asarray(sp.f_e_d_W, dtype=float), fdot_d,
-                              phi_dot.copy(), phi_ddot, thrust, st.d_nom_W)
-        out = ControllerOutput(rot_to_quat(R_d), thrust_norm, thrust, tau_joint, e_f, d.p_e_W, p_e_d, sigma,
-                               omega_c, tau_L_d, lpf, fb, zeta)
+        """One agent tick. ``f_hat_W`` / ``fdot_hat_W``: the force estimator's output (world frame).
+
+        ``d`` is accepted for compatibility and not used: the tick evaluates Pinocchio's model at ``tm``
+        itself (``d`` was always ``decompose(tm)``)."""
+        x = self.input_vector(tm, sp)
+        self.kinematics(x)
+        f = np.asarray(f_hat_W, dtype=float).reshape(3).tolist()
+        fdot = np.asarray(fdot_hat_W, dtype=float).reshape(3).tolist()
+        new, out, _ = self.tick(st, x, float(sp.yaw_d_rad), f, fdot)
         return new, out
+
+    def kinematics(self, x: Arr) -> None:
+        """Pinocchio's kinematics and dynamics at the telemetry part of ``x`` (see :meth:`input_vector`),
+        into the model's data (read by :meth:`tick` and :meth:`ee_rotation`). Pinocchio's calls are those
+        of :func:`qmhil.model.qm.decompose`, in its order."""
+        K.generalized_state(x, self.n_arm, self._q, self._v)
+        qm = self.qm
+        model, data = qm.model, qm.data
+        q, v, zero = self._q, self._v, self._zero_v
+        pin.forwardKinematics(model, data, q, v, zero)
+        pin.updateFramePlacements(model, data)
+        pin.computeJointJacobians(model, data, q)
+        self._M = pin.crba(model, data, q)
+        self._h = pin.rnea(model, data, q, v, zero)  # Coriolis + gravity
+        self._g = pin.computeGeneralizedGravity(model, data, q)
+        pin.centerOfMass(model, data, q, v, zero)
+        self._com = np.array(data.com[0])
+        self._vcom = np.array(data.vcom[0])
+        self._acom = np.array(data.acom[0])
+        self._Jcom = pin.jacobianCenterOfMass(model, data, q, False)
+        self._Je = pin.getFrameJacobian(model, data, qm.ee_frame, _LWA)
+        self._ae = np.array(pin.getFrameClassicalAcceleration(model, data, qm.ee_frame, _LWA).linear)
+        oMf = data.oMf[qm.ee_frame]
+        self._pe = np.array(oMf.translation)
+        self.R_ee = np.array(oMf.rotation)
+        self._Rwb = np.array(data.oMi[BASE_JOINT].rotation)
+
+    def tick(self, st: ControllerState, x: Arr, yaw_d: float, f_hat: list[float], fdot_hat: list[float]
+             ) -> tuple[ControllerState, ControllerOutput, bool]:
+        """The law on the model evaluated by :meth:`kinematics` (at the same ``x``): new state, outputs and
+        whether the outputs (attitude, thrust, joint torques) are all finite."""
+        last = self._last
+        s = last[1] if last is not None and last[0] is st else _state_vector(st)
+        o = np.empty(self._out_size)
+        valid = K.tick(x, yaw_d, self._q, self._v, self._M, self._h, self._g, self._com, self._vcom, self._acom,
+                       self._Jcom, self._Je, self._ae, self._pe, self._Rwb, np.array(f_hat + fdot_hat), s,
+                       self._prm, o)
+        thrust, _, _, _, _, _, _, _, thrust_norm, sigma, omega_c = o[K.S_THRUST:K.O_E_F].tolist()
+        p_e_d, lpf = o[K.S_P_E_D:K.S_P_E_D + 3], o[K.S_LPF:K.S_LPF + 3]
+        new = ControllerState(p_e_d, o[K.S_INT_E_F:K.S_INT_E_F + 3], lpf, o[K.S_F_D_PREV:K.S_F_D_PREV + 3],
+                              o[K.S_FDOT_D:K.S_FDOT_D + 3], o[K.S_PHI_DOT_PREV:K.S_PHI_DOT_PREV + 3],
+                              o[K.S_PHI_DDOT:K.S_PHI_DDOT + 3], thrust, o[K.S_D_NOM:K.S_D_NOM + 3])
+        out = ControllerOutput(o[K.O_Q_D:K.O_Q_D + 4], thrust_norm, thrust, o[K.O_TAU_JOINT:],
+                               o[K.O_E_F:K.O_E_F + 3], o[K.O_P_E:K.O_P_E + 3], p_e_d, sigma, omega_c,
+                               o[K.O_TAU_L_D:K.O_TAU_L_D + 3], lpf, o[K.O_FB:K.O_FB + 3], o[K.O_ZETA:K.O_ZETA + 3])
+        self._last = (new, o)
+        return new, out, bool(valid)
 
     # --------------------------------------------------------------------------------------------
     def _yaw_correction(self, B_th: Arr, e_p: Arr, r_BE_W: Arr) -> float:
@@ -259,54 +268,19 @@ class QMForceController:
         sphere, a 0.5 Hz yaw mode) meets a stiff end-effector, and the tangential force errors grow. The
         base yaw moves the end-effector directly (no tilt first): turning by δψ moves it by
         δψ·(e_z × r_BE). δψ = k·(u·e_p) / (u·(e_z × r_BE)) lets it yield by k times its error along u,
-        clipped to ``yaw_tangent_max_rad``.
+        clipped to ``yaw_tangent_max_rad``. (The tick's :func:`qmhil.control._kernel.yaw_correction`.)
         """
-        u = self._arm_plane_normal(B_th)
-        if u is None:
-            return 0.0
-        lever = float(u @ cross3(_E3, r_BE_W))
-        if abs(lever) < 0.05:
-            return 0.0
+        e0, e1, e2 = np.asarray(e_p, dtype=float).tolist()
+        r0, r1, _ = np.asarray(r_BE_W, dtype=float).tolist()
         g = self.gains
-        dpsi = g.yaw_tangent_gain * float(u @ e_p) / lever
-        return float(np.clip(dpsi, -g.yaw_tangent_max_rad, g.yaw_tangent_max_rad))
-
-    @staticmethod
-    def _arm_plane_normal(B_th: Arr) -> Arr | None:
-        """Unit normal of the plane a 2-joint arm's columns of B(r) span (None: not 2 joints, or singular)."""
-        if B_th.shape[1] != 2:
-            return None
-        u = cross3(B_th[:, 0], B_th[:, 1])
-        nu = vec_norm(u)
-        return u / nu if nu > 1e-9 else None
+        return float(K.yaw_correction(np.ascontiguousarray(B_th, dtype=float), e0, e1, e2, r0, r1,
+                                      g.yaw_tangent_gain, g.yaw_tangent_max_rad))
 
     @staticmethod
     def _unactuated_projector(B_th: Arr) -> Arr:
-        """Projector onto the world directions the arm's joint columns of B(r) do not span."""
-        m = B_th.shape[1]
-        if m == 0:
-            return np.eye(3)
-        if (u := QMForceController._arm_plane_normal(B_th)) is not None:
-            return np.outer(u, u)
-        q, rr = np.linalg.qr(B_th)
-        qk = q[:, np.abs(np.diag(rr)) > 1e-9]
-        return np.eye(3) - qk @ qk.T
-
-    def _attitude_from_thrust(self, tau_L_d: Arr, yaw_d: float) -> Arr:
-        n = vec_norm(tau_L_d)
-        b3 = -tau_L_d / n if n > 1e-6 else _E3.copy()
-        if b3[2] < 1e-3:  # never point the thrust downward
-            b3 = _E3.copy()
-        tilt = math.acos(min(1.0, float(b3[2])))
-        if tilt > self.gains.max_tilt_rad:
-            h = np.array([b3[0], b3[1], 0.0])
-            h /= vec_norm(h)
-            b3 = math.sin(self.gains.max_tilt_rad) * h + math.cos(self.gains.max_tilt_rad) * _E3
-        b1c = np.array([math.cos(yaw_d), math.sin(yaw_d), 0.0])
-        b2 = cross3(b3, b1c)
-        b2 /= vec_norm(b2)
-        b1 = cross3(b2, b3)
-        return np.column_stack([b1, b2, b3])
+        """Projector onto the world directions the arm's joint columns of B(r) do not span (the tick's
+        :func:`qmhil.control._kernel.unactuated_projector`)."""
+        return np.asarray(K.unactuated_projector(np.ascontiguousarray(B_th, dtype=float)))
 
     def _sigma_max(self) -> float:
         best = 0.0
@@ -320,3 +294,9 @@ class QMForceController:
                     q[7] = t2
                 best = max(best, decompose(self.qm, q, v).sigma)
         return max(best, 1e-6)
+
+
+def _state_vector(st: ControllerState) -> Arr:
+    """The state as the compiled tick takes it (see qmhil/control/_kernel.py, S_*)."""
+    return np.concatenate((st.p_e_d_W, st.int_e_f, st.lpf_acc, st.f_d_prev, st.fdot_d, st.phi_dot_prev,
+                           st.phi_ddot, [st.thrust_N], st.d_nom_W)).astype(np.float64)

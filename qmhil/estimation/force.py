@@ -153,8 +153,10 @@ class KalmanForceEstimator:
         self._R = {p.r_ft_N2: np.eye(1) * p.r_ft_N2, p.r_residual_N2: np.eye(1) * p.r_residual_N2}
         # filterpy's covariance results by the exact bits of their input covariance (see _shared_cov)
         self._shared_memo: dict[Any, Any] = {}
-        self._predict_memo: dict[bytes, Vec] = {}
-        self._update_memo: dict[tuple[bytes, float], tuple[tuple[float, float], Vec]] = {}
+        self._predict_memo: dict[bytes, tuple[bytes, float]] = {}
+        self._update_memo: dict[tuple[bytes, float], tuple[float, float, bytes, float]] = {}
+        self._sym_memo: dict[bytes, tuple[bytes, bool]] = {}
+        self._P0_bytes, self._P0_00 = self._P0.tobytes(), float(self._P0[0, 0])
 
     def init_state(self) -> KalmanForceState:
         p = self.params
@@ -216,47 +218,48 @@ class KalmanForceEstimator:
     ) -> tuple[KalmanForceState, list[float], list[float]]:
         """Each axis on its own: predict, then per measurement the gate, a reset after too many gated
         samples in a row, and the update. The covariances go through filterpy (:meth:`_predict_cov`,
-        :meth:`_update_cov`); the state vector's arithmetic is filterpy's on floats."""
+        :meth:`_update_cov`, handled as their bytes); the state vector's arithmetic is filterpy's on floats."""
         p = self.params
-        P0 = self._P0
         (f00, f01), (f10, f11) = F.tolist()
         f_old, fdot_old = state.f_W.tolist(), state.fdot_W.tolist()
         f_new = [0.0, 0.0, 0.0]
         fdot_new = [0.0, 0.0, 0.0]
-        P_new = np.empty((3, 2, 2))
-        gated_in_row = np.array(state.gated_in_row, dtype=np.int64)
+        P_bytes = np.ascontiguousarray(state.P, dtype=np.float64).tobytes()
+        parts = []
+        gated_in_row = state.gated_in_row.tolist()
         n_gated = state.n_gated
         for axis in range(3):
             x0, x1 = f_old[axis], fdot_old[axis]
             x0, x1 = f00 * x0 + f01 * x1, f10 * x0 + f11 * x1  # x = F x
-            P = self._predict_cov(np.array(state.P[axis], dtype=float), F, Q, nominal)
+            P, p00 = self._predict_cov(P_bytes[32 * axis:32 * axis + 32], F, Q, nominal)
             for channel, (z, r) in enumerate(((z_ft, p.r_ft_N2), (z_res, p.r_residual_N2))):
                 if z is None:
                     continue
                 innovation = z[axis] - x0
-                s = float(P[0, 0]) + r
+                s = p00 + r
                 if p.gate_nis is not None and innovation * innovation / s > p.gate_nis:
-                    gated_in_row[channel, axis] += 1
-                    if gated_in_row[channel, axis] < p.reacquire_after_n:
+                    gated_in_row[channel][axis] += 1
+                    if gated_in_row[channel][axis] < p.reacquire_after_n:
                         n_gated += 1
                         continue
                     # The gate has fired too often in a row: the force has changed, not spiked.
-                    P = P0
-                gated_in_row[channel, axis] = 0
-                (k0, k1), P = self._update_cov(P, r)
+                    P, p00 = self._P0_bytes, self._P0_00
+                gated_in_row[channel][axis] = 0
+                k0, k1, P, p00 = self._update_cov(P, r)
                 y = z[axis] - x0
                 x0, x1 = x0 + k0 * y, x1 + k1 * y  # x = x + K y
-            if not (math.isfinite(x0) and math.isfinite(x1) and bool(np.isfinite(P).all())):  # pragma: no cover
-                x0, x1 = f_old[axis], fdot_old[axis]  # defensive
-                P = P0
+            P_sym, finite = self._symmetrised(P)
+            if not (math.isfinite(x0) and math.isfinite(x1) and finite):  # pragma: no cover - defensive
+                x0, x1 = f_old[axis], fdot_old[axis]
+                P_sym = self._symmetrised(self._P0_bytes)[0]
             f_new[axis], fdot_new[axis] = x0, x1
-            P_new[axis] = 0.5 * (P + P.T)
+            parts.append(P_sym)
 
         new_state = KalmanForceState(
             f_W=_frozen_floats(f_new),
             fdot_W=_frozen_floats(fdot_new),
-            P=_frozen(P_new),
-            gated_in_row=_frozen(gated_in_row),
+            P=np.frombuffer(b"".join(parts), dtype=np.float64).reshape(3, 2, 2),  # read-only (bytes)
+            gated_in_row=_frozen(np.array(gated_in_row, dtype=np.int64)),
             n_nonfinite=n_nonfinite,
             n_gated=n_gated,
         )
@@ -348,35 +351,44 @@ class KalmanForceEstimator:
             _memo_put(self._shared_memo, key, result)
         return result
 
-    def _predict_cov(self, P: Vec, F: Vec, Q: Vec, nominal: bool) -> Vec:
-        """filterpy's predicted covariance F P Fᵀ + Q (memoised by P's bits for the nominal step)."""
-        key = P.tobytes() if nominal else None
-        if key is not None and (hit := self._predict_memo.get(key)) is not None:
+    def _predict_cov(self, P: bytes, F: Vec, Q: Vec, nominal: bool) -> tuple[bytes, float]:
+        """filterpy's predicted covariance F P Fᵀ + Q of the 2 × 2 covariance with bytes ``P``: its bytes and
+        its [0, 0] element (memoised for the nominal step)."""
+        if nominal and (hit := self._predict_memo.get(P)) is not None:
             return hit
         kf = self._kf
         kf.x = np.zeros((2, 1))
-        kf.P = P.copy()
+        kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2).copy()
         kf.predict(F=F, Q=Q)
-        out = np.asarray(kf.P, dtype=float).copy()
-        out.flags.writeable = False
-        if key is not None:
-            _memo_put(self._predict_memo, key, out)
-        return out
+        out = np.asarray(kf.P, dtype=np.float64)
+        result = (out.tobytes(), float(out[0, 0]))
+        if nominal:
+            _memo_put(self._predict_memo, P, result)
+        return result
 
-    def _update_cov(self, P: Vec, r: float) -> tuple[tuple[float, float], Vec]:
-        """filterpy's gain and posterior covariance of a scalar measurement of variance ``r`` (memoised)."""
-        key = (P.tobytes(), r)
+    def _update_cov(self, P: bytes, r: float) -> tuple[float, float, bytes, float]:
+        """filterpy's gain (2 floats) and posterior covariance (bytes, [0, 0] element) of a scalar
+        measurement of variance ``r`` on the covariance with bytes ``P`` (memoised)."""
+        key = (P, r)
         if (hit := self._update_memo.get(key)) is not None:
             return hit
         kf = self._kf
         kf.x = np.zeros((2, 1))
-        kf.P = np.array(P, dtype=float)
+        kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2).copy()
         kf.update(np.zeros((1, 1)), R=self._R[r], H=kf.H)
         k0, k1 = np.asarray(kf.K, dtype=float).reshape(2).tolist()
-        out = np.asarray(kf.P, dtype=float).copy()
-        out.flags.writeable = False
-        result = ((k0, k1), out)
+        out = np.asarray(kf.P, dtype=np.float64)
+        result = (k0, k1, out.tobytes(), float(out[0, 0]))
         _memo_put(self._update_memo, key, result)
+        return result
+
+    def _symmetrised(self, P: bytes) -> tuple[bytes, bool]:
+        """½ (P + Pᵀ) as bytes, and whether P is finite (memoised)."""
+        if (hit := self._sym_memo.get(P)) is not None:
+            return hit
+        a = np.frombuffer(P, dtype=np.float64).reshape(2, 2)
+        result = ((0.5 * (a + a.T)).tobytes(), bool(np.isfinite(a).all()))
+        _memo_put(self._sym_memo, P, result)
         return result
 
 

@@ -19,7 +19,6 @@ from qmhil.config import Scenario
 from qmhil.control.qm_force import (
     ControllerOutput,
     ControllerState,
-    ForceSetpoint,
     QMForceController,
     Telemetry,
 )
@@ -71,20 +70,39 @@ class AgentLogic:
         return AgentState(ctrl, est, base, None)
 
     def step(self, st: AgentState, tm: Telemetry, ft_S: Arr, cmd: VehicleCommand) -> tuple[AgentState, AgentOutput]:
-        if not _finite(tm, cmd):
+        c = self.controller
+        x = np.concatenate((tm.q_WB, tm.omega_B, tm.p_WB, tm.v_WB, tm.theta, tm.theta_dot, cmd.f_e_d_W, cmd.p_o_W,
+                            cmd.v_o_W, cmd.a_o_W, cmd.n_W, cmd.p_ref_W, cmd.v_ref_W))
+        if not (bool(np.isfinite(x).all()) and math.isfinite(cmd.yaw_d_rad)):
             return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
-        d = self.controller.decompose(tm)
-        ft_W = self.controller.ee_rotation() @ ft_S
-        est, fe = self.primary.step(st.est, ft_W, self.dt_s)
-        base, fb = self.lpf.step(st.baseline, ft_W, self.dt_s) if self.primary is self.kf else (est, fe)
-        sp = ForceSetpoint(cmd.f_e_d_W, cmd.p_o_W, cmd.v_o_W, cmd.a_o_W, cmd.yaw_d_rad, cmd.n_W, cmd.p_ref_W,
-                           cmd.v_ref_W)
-        ctrl, out = self.controller.step(st.ctrl, tm, sp, fe.f_W, fe.fdot_W, d)
-        if not (np.all(np.isfinite(out.q_d_WB)) and np.isfinite(out.thrust_norm)
-                and np.all(np.isfinite(out.joint_torque_Nm))):
+        if x.dtype != np.float64:
+            x = x.astype(np.float64)
+        if x.shape != (c.x_size,):
+            raise ValueError(f"telemetry and command of {x.size} values, expected {c.x_size}")
+        c.kinematics(x)
+        # the F/T reading in the world frame (the end-effector's rotation at this state)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = c.R_ee.tolist()
+        s0, s1, s2 = np.asarray(ft_S, dtype=float).reshape(3).tolist()
+        z: list[float] | None = [r00 * s0 + r01 * s1 + r02 * s2, r10 * s0 + r11 * s1 + r12 * s2,
+                                 r20 * s0 + r21 * s1 + r22 * s2]
+        bad = 0
+        if not (math.isfinite(z[0]) and math.isfinite(z[1]) and math.isfinite(z[2])):  # type: ignore[index]
+            z, bad = None, 1
+        est: Any
+        base: Any
+        if self.primary is self.kf:
+            est, f, fdot = self.kf.step_floats(st.est, z, None, bad, self.dt_s)
+            base, _, _ = self.lpf.step_floats(st.baseline, z, bad, self.dt_s)
+            f_hat, f_lpf = est.f_W, base.y_W
+        else:
+            est, f, fdot = self.lpf.step_floats(st.est, z, bad, self.dt_s)
+            base = est
+            f_hat = f_lpf = est.y_W
+        ctrl, out, valid = c.tick(st.ctrl, x, float(cmd.yaw_d_rad), f, fdot)
+        if not valid:  # a NaN never reaches an actuator
             return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
         new = AgentState(ctrl, est, base, out, st.rejected_inputs)
-        return new, AgentOutput(out.q_d_WB, out.thrust_norm, out.joint_torque_Nm, fe.f_W, fb.f_W, out)
+        return new, AgentOutput(out.q_d_WB, out.thrust_norm, out.joint_torque_Nm, f_hat, f_lpf, out)
 
     def _hold(self, st: AgentState) -> AgentOutput:
         last = st.last
@@ -92,8 +110,3 @@ class AgentLogic:
             raise RuntimeError("agent has no safe output yet")  # only before the first valid tick
         return AgentOutput(last.q_d_WB, last.thrust_norm, last.joint_torque_Nm, np.zeros(3), np.zeros(3), last)
 
-
-def _finite(tm: Telemetry, cmd: VehicleCommand) -> bool:
-    arrays = (tm.q_WB, tm.omega_B, tm.p_WB, tm.v_WB, tm.theta, tm.theta_dot, cmd.f_e_d_W, cmd.p_o_W, cmd.v_o_W,
-              cmd.a_o_W, cmd.n_W, cmd.p_ref_W, cmd.v_ref_W)
-    return bool(np.isfinite(np.concatenate(arrays)).all()) and math.isfinite(cmd.yaw_d_rad)
