@@ -90,3 +90,49 @@ def test_yaw_correction_moves_the_end_effector_by_k_times_its_error_along_the_un
     assert ctl._yaw_correction(B_th, 0.01 * in_plane, r_BE) == pytest.approx(0.0, abs=1e-9)
     # clipped
     assert abs(ctl._yaw_correction(B_th, 10.0 * u, r_BE)) == pytest.approx(ctl.gains.yaw_tangent_max_rad)
+
+
+def test_tick_outputs_agree_with_the_model_the_rotor_curve_and_the_attitude_construction():
+    # Independent references for the compiled tick: Pinocchio's decomposition (model/qm.py), the rotor
+    # curve (command_to_thrust), the rotation helpers; and the tick's own (q, v) against the Python ZYX
+    # kinematics.
+    from qmhil.control.qm_force import zyx_rates_from_body_rates
+    from qmhil.model.rotors import command_to_thrust
+    from qmhil.rotations import quat_to_rot, rot_to_rpy
+
+    rng = np.random.default_rng(7)
+    ctl = QMForceController(VEHICLE, AgentGains(yaw_tangent_gain=0.5), 0.005)
+    st = ctl.init_state(_telemetry())
+    for _ in range(50):
+        q_WB = rng.normal(size=4)
+        q_WB[0] = abs(q_WB[0]) + 2.0  # moderate tilts
+        q_WB /= np.linalg.norm(q_WB)
+        tm = Telemetry(0, q_WB, rng.normal(0, 0.5, 3), rng.normal(0, 0.2, 3) + [0, 0, -1.5], rng.normal(0, 0.3, 3),
+                       THETA + rng.normal(0, 0.3, 2), rng.normal(0, 0.5, 2))
+        n = rng.normal(size=3)
+        sp = ForceSetpoint(rng.normal(0, 2, 3), rng.normal(0, 0.1, 3), rng.normal(0, 0.1, 3), rng.normal(0, 0.1, 3),
+                           float(rng.uniform(-3, 3)), n / np.linalg.norm(n), rng.normal(0, 0.1, 3),
+                           rng.normal(0, 0.1, 3))
+        f_hat = rng.normal(0, 2, 3)
+        st, out = ctl.step(st, tm, sp, f_hat, rng.normal(0, 1, 3))
+        d = decompose(ctl.qm, *ctl.generalized_state(tm))
+        assert out.sigma == pytest.approx(min(d.sigma, ctl.sigma_max), rel=1e-12)
+        np.testing.assert_allclose(out.p_e_W, d.p_e_W, rtol=0, atol=1e-14)
+        # thrust: the projection of −τ_L^d on the body's thrust axis, clipped, through the rotor curve
+        thrust = min(max(float(-out.tau_L_d_W @ d.R_WB[:, 2]), 0.0), ctl.thrust_max_N)
+        assert out.thrust_N == pytest.approx(thrust, rel=1e-12, abs=1e-12)
+        assert 4.0 * float(command_to_thrust(np.array([out.thrust_norm]), ctl.rotors)[0]) == pytest.approx(thrust,
+                                                                                                         rel=1e-9)
+        # attitude: thrust axis along −τ_L^d (or tilted to the limit), b2 ⟂ the commanded heading
+        R_d = quat_to_rot(out.q_d_WB)
+        assert out.q_d_WB[0] >= 0.0 and np.linalg.norm(out.q_d_WB) == pytest.approx(1.0, abs=1e-12)
+        b3 = -out.tau_L_d_W / np.linalg.norm(out.tau_L_d_W)
+        if b3[2] > 1e-3 and np.arccos(b3[2]) <= ctl.gains.max_tilt_rad:
+            np.testing.assert_allclose(R_d[:, 2], b3, atol=1e-12)
+        # generalized state vs the Python ZYX kinematics
+        q, v = ctl.generalized_state(tm)
+        rpy = rot_to_rpy(quat_to_rot(tm.q_WB))
+        np.testing.assert_allclose(q[3:6], rpy[::-1], atol=1e-14)
+        np.testing.assert_allclose(v[3:6], zyx_rates_from_body_rates(rpy, tm.omega_B)[::-1], atol=1e-13)
+        assert np.isfinite(out.joint_torque_Nm).all()
+        assert np.all(np.abs(out.joint_torque_Nm) <= ctl._torque_limits)

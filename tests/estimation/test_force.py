@@ -306,3 +306,48 @@ def test_bad_parameters_and_dt_are_refused() -> None:
     state: LowPassForceState = lp.init_state()
     with pytest.raises(ValueError):
         lp.step(state, np.zeros(3), -1.0)
+
+
+def test_kalman_is_filterpys_filter_per_axis_through_gating_resets_and_memoised_steps():
+    # Reference: one plain filterpy KalmanFilter per axis, driven the textbook way (predict, gate on the
+    # innovation, reset P after reacquire_after_n gated samples in a row, update). The estimator shares
+    # one covariance step between the axes and memoises filterpy's covariance results; neither may change
+    # a number beyond rounding and the sharing rule (the axes share again once their covariances agree to
+    # 1e-9, relative). Spikes make the axes' covariances differ and re-converge.
+    from filterpy.kalman import KalmanFilter
+
+    params = KalmanForceParams(q_N2_s3=50.0)
+    est = KalmanForceEstimator(params)
+    F, Q = constant_rate_model(DT_S, params.q_N2_s3)
+    P0 = np.diag([params.p0_f_N2, params.p0_fdot_N2_s2])
+    refs = []
+    for _ in range(3):
+        kf = KalmanFilter(dim_x=2, dim_z=1)
+        kf.x, kf.P, kf.F, kf.Q, kf.H, kf.R = np.zeros((2, 1)), P0.copy(), F, Q, H, np.array([[params.r_ft_N2]])
+        refs.append(kf)
+    in_row = [0, 0, 0]
+    rng = np.random.default_rng(3)
+    state = est.init_state()
+    for k in range(1500):
+        z = rng.normal(0.0, SIGMA_N, 3) + np.array([1.0, -2.0, 0.5])
+        if rng.random() < 0.03:
+            z[rng.integers(3)] += rng.choice([-1.0, 1.0]) * 5.0  # a spike some axis gates
+        if 700 <= k < 710:
+            z[1] += 4.0  # a step: gated, then re-acquired with a reset
+        state, out = est.step(state, z, DT_S)
+        for axis, kf in enumerate(refs):
+            kf.predict()
+            innovation = z[axis] - kf.x[0, 0]
+            if innovation**2 / (kf.P[0, 0] + params.r_ft_N2) > params.gate_nis:
+                in_row[axis] += 1
+                if in_row[axis] < params.reacquire_after_n:
+                    continue
+                kf.P = P0.copy()
+            in_row[axis] = 0
+            kf.update(np.array([[z[axis]]]))
+        expected = np.array([kf.x[0, 0] for kf in refs])
+        np.testing.assert_allclose(out.f_W, expected, rtol=0.0, atol=1e-7)
+        np.testing.assert_allclose(out.fdot_W, [kf.x[1, 0] for kf in refs], rtol=0.0, atol=1e-5)
+        for axis, kf in enumerate(refs):
+            np.testing.assert_allclose(state.P[axis], kf.P, rtol=1e-8, atol=1e-8)
+    assert state.n_gated > 0
