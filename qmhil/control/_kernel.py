@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 from numpy.typing import NDArray
 
 Arr = NDArray[np.float64]
@@ -530,3 +530,23 @@ def tick(x: Arr, yaw_d: float, q: Arr, v: Arr, M: Arr, h: Arr, g: Arr, com: Arr,
     valid = (valid and math.isfinite(qw) and math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz)
              and math.isfinite(thrust_norm))
     return valid
+
+
+_F1 = types.float64[::1]
+_F2 = types.float64[:, ::1]
+_SIGNATURES = (
+    (generalized_state, (_F1, types.int64, _F1, _F1)),
+    (tick, (_F1, types.float64, _F1, _F1, _F2, _F1, _F1, _F1, _F1, _F1, _F2, _F2, _F1, _F1, _F2, _F1, _F1, _F1,
+            _F1)),
+)
+
+
+def load_kernels() -> None:
+    """Load the tick's machine code from numba's on-disk cache, compiling it if the cache has none (tens of
+    seconds, once per machine); later calls return at once. The controller calls this when it is built,
+    so that the first tick of a control loop does not pay for it. The arrays the controller passes are
+    C-contiguous float64, the signatures compiled here."""
+    for fn, sig in _SIGNATURES:
+        compile_signature = getattr(fn, "compile", None)  # absent with NUMBA_DISABLE_JIT=1
+        if compile_signature is not None and not fn.signatures:
+            compile_signature(sig)

@@ -152,6 +152,7 @@ class QMForceController:
         self._q, self._v = qv[0], qv[1]
         self._zero_v = np.zeros(self.qm.nv)
         self._last: tuple[ControllerState, Arr] | None = None  # the last tick's state and its vector
+        K.load_kernels()
 
     # --------------------------------------------------------------------------------------------
     def generalized_state(self, tm: Telemetry) -> tuple[Arr, Arr]:
@@ -235,7 +236,7 @@ class QMForceController:
         oMf = data.oMf[qm.ee_frame]
         self._pe = np.array(oMf.translation)
         self.R_ee = np.array(oMf.rotation)
-        self._Rwb = np.array(data.oMi[BASE_JOINT].rotation)
+        self._Rwb = np.array(data.oMi[BASE_JOINT].rotation, order="C")
 
     def tick(self, st: ControllerState, x: Arr, yaw_d: float, f_hat: list[float], fdot_hat: list[float]
              ) -> tuple[ControllerState, ControllerOutput, bool]:
