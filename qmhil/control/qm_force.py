@@ -6,6 +6,9 @@ thrust curve), and the arm's joint torques realise the rest of (21) given the me
 
 Pure: :class:`QMForceController` holds parameters (the agent's own model of its vehicle, with its
 inertia error, and the gains); :meth:`QMForceController.step` maps (state, inputs) → (state, outputs).
+A tick is Pinocchio's calls (:meth:`QMForceController.kinematics`) then one compiled kernel for all the
+arithmetic (:meth:`QMForceController.tick`, qmhil/control/_kernel.py: the decomposition's block algebra
+and the laws below); the agent calls the two directly.
 
 Sign note (ours): the cross term enters the end-effector acceleration as ``+γ(e_f + ε∫e_f)``, the sign
 that makes V̇2 of Theorem 1 cancel the ė_pᵀK_o(e_f + εe_fI) term (paper eq. (18)); the text of (13) as

@@ -24,8 +24,13 @@ A ``None`` measurement means "predict only". A measurement with a non-finite com
 
 The math is pure: ``step(state, ...) -> (state, estimate)``; states are frozen dataclasses whose arrays
 are read-only. The Kalman estimator holds a filterpy ``KalmanFilter`` as a scratch object (it is
-mutable): its x and P are overwritten from the state before every use and read back afterwards, so
-calls with the same arguments give the same result. One estimator instance is not thread-safe.
+mutable): its x and P are overwritten before every use and read back afterwards, so calls with the same
+arguments give the same result. filterpy computes the covariances and gains; as these depend only on
+the prior covariance (not on the measurements or the state), the estimator memoises them by the prior's
+exact bits: filterpy runs while the Riccati recursion moves and not once it sits at its (bit-exact)
+fixed point. The state vector's few operations (x ← F x, x ← x + K y) are done on floats, filterpy's
+arithmetic. ``step_floats`` is ``step`` for a caller that has the measurement as floats (the agent).
+One estimator instance is not thread-safe.
 """
 
 from __future__ import annotations
