@@ -123,7 +123,6 @@ class QMForceController:
         self.thrust_max_N = 4.0 * self.rotors.max_thrust_N
         self.n_arm = self.qm.n_arm
         self._torque_limits = np.array([lk.torque_limit_Nm for lk in vehicle.links])
-        self._eye_arm = np.eye(self.n_arm)
         # σ_max: the best manipulability over a grid of arm postures (level base)
         self.sigma_max = self._sigma_max()
         # the compiled tick (qmhil/control/_kernel.py): its parameter vector and Pinocchio's (q, v) buffers
