@@ -333,6 +333,8 @@ class _Link:
     codec: MavCodec
     intervals_us: dict[int, int]
     next_due_ns: dict[int, int]
+    earliest_due_ns: int | None = None
+    """The earliest of ``next_due_ns`` over the enabled streams after a pass; None: unknown (run a pass)."""
 
 
 # ------------------------------------------------------------------------------------------ the mock
@@ -371,7 +373,7 @@ class Px4Mock:
         self._links: dict[str, _Link] = {}
         for name in cfg.endpoints:
             self._link(name)
-        self._sim_codec = MavCodec(cfg.sysid, cfg.compid)
+        self._sim_codec = MavCodec(cfg.sysid, cfg.compid, lean=True)
         self._sim_pending = b""
 
         self.nav_state = NavState.HOLD
@@ -505,7 +507,7 @@ class Px4Mock:
         link = self._links.get(name)
         if link is None:
             intervals = {mid: int(round(1e6 / hz)) for mid, hz in DEFAULT_STREAM_HZ.items()}
-            codec = MavCodec(self.config.sysid, self.config.compid, signing=self.config.signing)
+            codec = MavCodec(self.config.sysid, self.config.compid, signing=self.config.signing, lean=True)
             link = _Link(codec, intervals, {})
             self._links[name] = link
         return link
@@ -780,15 +782,16 @@ class Px4Mock:
         else:
             link.intervals_us[mid] = interval
         link.next_due_ns.pop(mid, None)
+        link.earliest_due_ns = None
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, mid: int, endpoint: str, now_ns: int) -> int:
         if mid not in _ONE_SHOT:
             return M.MAV_RESULT_DENIED
-        msg = self._make_message(mid, self._link(endpoint).codec.mav, now_ns)
-        if msg is None:
+        fields = self._message_fields(mid, now_ns)
+        if fields is None:
             return M.MAV_RESULT_DENIED
-        self._send(endpoint, msg, now_ns)
+        self._out.append((endpoint, self._link(endpoint).codec.pack(mid, now_ns, *fields)))
         return M.MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ setpoints
@@ -812,11 +815,13 @@ class Px4Mock:
                 return
         thrust = min(max(thrust, 0.0), 1.0)
         if not mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
-            q = np.asarray(msg.q, dtype=float)
-            if not np.all(np.isfinite(q)):
+            q_l = [float(x) for x in msg.q]
+            if not all(map(math.isfinite, q_l)):
                 self._reject("nonfinite_quaternion", now_ns)
                 return
-            if abs(quat.norm(q) - 1.0) > 1e-3:
+            q = np.array(q_l)
+            q_norm = quat.norm(q)
+            if abs(q_norm - 1.0) > 1e-3:
                 self._reject("nonunit_quaternion", now_ns)
                 return
             yaw_ff = float("nan")
@@ -825,7 +830,7 @@ class Px4Mock:
                 if not math.isfinite(yaw_ff):
                     self._reject("nonfinite_rate", now_ns)
                     return
-            sp = _Setpoint(now_ns, mask, thrust, q_sp=q / quat.norm(q), yaw_rate_ff=yaw_ff)
+            sp = _Setpoint(now_ns, mask, thrust, q_sp=q / q_norm, yaw_rate_ff=yaw_ff)
         elif not mask & (
             M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
         ):
@@ -1004,9 +1009,10 @@ class Px4Mock:
         )
         self._ctrl_out = out
         self.counters.control_steps += 1
-        m = out.motor_commands_u
-        u = np.clip(np.where(np.isnan(m), 0.0, m), 0.0, 1.0)  # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did)
-        self._actuators = ActuatorControls(t_ns, tuple(u.tolist()), True, self._base_mode())
+        # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did); np.clip's comparisons, so −0.0 stays −0.0
+        u = tuple(0.0 if x != x else (0.0 if x < 0.0 else (1.0 if x > 1.0 else x))
+                  for x in out.motor_commands_u.tolist())
+        self._actuators = ActuatorControls(t_ns, u, True, self._base_mode())
 
     def _current_setpoint(self, t_ns: int, e: VehicleEstimate) -> _Setpoint:
         if self.nav_state == NavState.OFFBOARD and self._offboard_sp is not None:
@@ -1049,19 +1055,24 @@ class Px4Mock:
     # ------------------------------------------------------------------ telemetry
     def _emit_telemetry(self, now_ns: int) -> None:
         for name, link in self._links.items():
+            if link.earliest_due_ns is not None and now_ns < link.earliest_due_ns:
+                continue  # nothing due on this link (the pass below would skip every stream)
             for mid, interval in link.intervals_us.items():
                 if interval <= 0:
                     continue
                 due = link.next_due_ns.get(mid, now_ns)
                 if now_ns < due:
                     continue
-                msg = self._make_message(mid, link.codec.mav, now_ns)
+                fields = self._message_fields(mid, now_ns)
                 step = interval * 1000
                 link.next_due_ns[mid] = due + step if due + step > now_ns else now_ns + step
-                if msg is not None:
-                    self._send(name, msg, now_ns)
+                if fields is not None:
+                    self._out.append((name, link.codec.pack(mid, now_ns, *fields)))
+            due_times = [link.next_due_ns[mid] for mid, interval in link.intervals_us.items() if interval > 0]
+            link.earliest_due_ns = min(due_times) if due_times else None
 
-    def _make_message(self, mid: int, mav: Any, now_ns: int) -> Any:
+    def _message_fields(self, mid: int, now_ns: int) -> tuple[Any, ...] | None:
+        """The ``<name>_encode`` arguments of message ``mid`` now, or None if it cannot be sent."""
         ms = (now_ns // 1_000_000) & 0xFFFFFFFF
         us = now_ns // 1000
         e = self._estimate
@@ -1072,7 +1083,7 @@ class Px4Mock:
                 status = M.MAV_STATE_CRITICAL
             else:
                 status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
-            return mav.heartbeat_encode(
+            return (
                 M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, self._base_mode(), self.custom_mode, status, 3
             )
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -1084,12 +1095,12 @@ class Px4Mock:
                 | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
             )
             uid = (self.config.uid + self.config.sysid) & 0xFFFFFFFFFFFFFFFF
-            return mav.autopilot_version_encode(
+            return (
                 caps, self.config.flight_sw_version, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0, 0, uid
             )
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             c = self.config
-            return mav.home_position_encode(
+            return (
                 int(round(c.home_lat_deg * 1e7)),
                 int(round(c.home_lon_deg * 1e7)),
                 int(round(c.home_alt_m * 1000)),
@@ -1113,7 +1124,7 @@ class Px4Mock:
                 else sensors & ~(M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL)
             )
             errors = sum(link.codec.stats.bad_total for link in self._links.values())
-            return mav.sys_status_encode(
+            return (
                 sensors, sensors, healthy, 200, 16_000, -1, 100, 0, min(errors, 0xFFFF), 0, 0, 0, 0
             )
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -1123,42 +1134,42 @@ class Px4Mock:
                 landed = M.MAV_LANDED_STATE_LANDING
             else:
                 landed = M.MAV_LANDED_STATE_IN_AIR
-            return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, landed)
+            return (M.MAV_VTOL_STATE_UNDEFINED, landed)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
             sp, out = self._active_sp, self._ctrl_out
             if sp is None or out is None:
                 return None
             q = sp.q_sp if sp.q_sp is not None else (e.q_WB if e is not None else np.array([1.0, 0, 0, 0]))
             r = out.rate_sp_B
-            return mav.attitude_target_encode(
+            return (
                 ms, sp.type_mask, [float(x) for x in q], float(r[0]), float(r[1]), float(r[2]), sp.thrust_norm
             )
         if e is None:
             return None  # no estimate yet: no state telemetry (PX4 does not publish invalid estimates)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             q, w = e.q_WB, e.omega_B
-            return mav.attitude_quaternion_encode(ms, *(float(x) for x in q), *(float(x) for x in w))
+            return (ms, *np.asarray(q, dtype=float).tolist(), *np.asarray(w, dtype=float).tolist())
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             roll, pitch, yaw = quat.euler_zyx(e.q_WB)
             w = e.omega_B
-            return mav.attitude_encode(ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
+            return (ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p, v = e.p_WB, e.v_WB
-            return mav.local_position_ned_encode(ms, *(float(x) for x in p), *(float(x) for x in v))
+            return (ms, *np.asarray(p, dtype=float).tolist(), *np.asarray(v, dtype=float).tolist())
         if mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
             r = quat.to_rotation_matrix(e.q_WB)
             mag_B = r.T @ np.array([0.21, 0.01, 0.43])
             alt = self.config.home_alt_m - float(e.p_WB[2])
             pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
             a, w = e.accel_B, e.omega_B
-            return mav.highres_imu_encode(
+            return (
                 us, float(a[0]), float(a[1]), float(a[2]), float(w[0]), float(w[1]), float(w[2]),
                 float(mag_B[0]), float(mag_B[1]), float(mag_B[2]), pressure_hpa, 0.0, alt, 25.0, 0x1FFF, 0,
             )  # fmt: skip
         if mid == M.MAVLINK_MSG_ID_ALTITUDE:
             z = float(e.p_WB[2])
             amsl = self.config.home_alt_m - z
-            return mav.altitude_encode(us, amsl, amsl, -z, -z, float("nan"), float("nan"))
+            return (us, amsl, amsl, -z, -z, float("nan"), float("nan"))
         return None
 
     # ------------------------------------------------------------------ simulator side
@@ -1166,31 +1177,40 @@ class Px4Mock:
         mid = msg.get_msgId()
         if mid == M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
             t_ns = int(msg.time_usec) * 1000
-            q = np.asarray(msg.attitude_quaternion, dtype=float)
+            q_l = [float(x) for x in msg.attitude_quaternion]
             lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
-            p = self._ned_from_geodetic(lat, lon, alt)
-            v = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 0.01
-            accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) * (_G / 1000.0)
+            p_l = self._ned_from_geodetic_floats(lat, lon, alt)
+            v_l = [float(msg.vx) * 0.01, float(msg.vy) * 0.01, float(msg.vz) * 0.01]
             prev = self._estimate
-            if np.isfinite(q).all() and np.isfinite(p).all() and np.isfinite(v).all():
-                p, v = self._fuse_position(t_ns, q, p, v, prev.accel_B if prev is not None else accel)
+            accel = (prev.accel_B if prev is not None else
+                     np.array([float(msg.xacc), float(msg.yacc), float(msg.zacc)]) * (_G / 1000.0))
+            q = np.array(q_l)
+            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, p_l)) and all(map(math.isfinite, v_l)):
+                p, v = self._fuse_position_floats(t_ns, q_l, p_l, v_l, accel.tolist())
+            else:
+                p, v = np.array(p_l), np.array(v_l)
             self._estimate = VehicleEstimate(
                 t_ns=t_ns,
                 q_WB=q,
-                omega_B=np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float),
+                omega_B=np.array([float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)]),
                 p_WB=p,
                 v_WB=v,
-                accel_B=prev.accel_B if prev is not None else accel,
+                accel_B=accel,
             )
         elif mid == M.MAVLINK_MSG_ID_HIL_SENSOR:
             t_ns = int(msg.time_usec) * 1000
             e = self._estimate
             if e is not None:
                 updated = int(msg.fields_updated)
-                omega = np.array([msg.xgyro, msg.ygyro, msg.zgyro], dtype=float) if updated & 0x38 else e.omega_B
-                accel = np.array([msg.xacc, msg.yacc, msg.zacc], dtype=float) if updated & 0x07 else e.accel_B
-                if np.isfinite(omega).all() and np.isfinite(accel).all():
-                    self._estimate = VehicleEstimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel)
+                gyro = (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro))
+                acc = (float(msg.xacc), float(msg.yacc), float(msg.zacc))
+                if ((not updated & 0x38 or all(map(math.isfinite, gyro)))
+                        and (not updated & 0x07 or all(map(math.isfinite, acc)))
+                        and (updated & 0x38 or np.isfinite(e.omega_B).all())
+                        and (updated & 0x07 or np.isfinite(e.accel_B).all())):
+                    omega = np.array(gyro) if updated & 0x38 else e.omega_B
+                    accel_B = np.array(acc) if updated & 0x07 else e.accel_B
+                    self._estimate = VehicleEstimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel_B)
             self.tick(t_ns if now_ns is None else int(now_ns))
             self._send_actuators(int(msg.time_usec))
         elif mid == M.MAVLINK_MSG_ID_HIL_GPS:
@@ -1217,12 +1237,57 @@ class Px4Mock:
         self._nav = (t_ns, p_hat, v_hat)
         return p_hat.copy(), v_hat.copy()
 
+    def _fuse_position_floats(self, t_ns: int, q: list[float], p_fix: list[float], v_fix: list[float],
+                              accel_B: list[float]) -> tuple[Vec, Vec]:
+        """:meth:`_fuse_position` on Python floats (the same formulas; the estimator state stays arrays)."""
+        tau = self.config.nav_filter_tau_s
+        nav = self._nav
+        dt = (t_ns - nav[0]) * 1e-9 if nav is not None else -1.0
+        if tau <= 0.0 or nav is None or not 0.0 < dt <= 0.1:  # first fix, a gap or time going back: reset
+            p0, v0 = np.array(p_fix), np.array(v_fix)
+            self._nav = (t_ns, p0.copy(), v0.copy())
+            return p0, v0
+        _, p_arr, v_arr = nav
+        p_hat, v_hat = p_arr.tolist(), v_arr.tolist()
+        w, x, y, z = q
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if not math.isfinite(n) or n < 1e-12:
+            raise ValueError(f"cannot normalise quaternion {np.array(q)!r}")
+        w, x, y, z = w / n, x / n, y / n, z / n
+        r = (
+            (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+        )
+        a0, a1, a2 = accel_B
+        a_w = [r[0][0] * a0 + r[0][1] * a1 + r[0][2] * a2,
+               r[1][0] * a0 + r[1][1] * a1 + r[1][2] * a2,
+               r[2][0] * a0 + r[2][1] * a1 + r[2][2] * a2 + _G]
+        if not all(map(math.isfinite, a_w)):
+            a_w = [0.0, 0.0, 0.0]
+        p_hat = [p_hat[i] + v_hat[i] * dt + 0.5 * a_w[i] * dt * dt for i in range(3)]
+        v_hat = [v_hat[i] + a_w[i] * dt for i in range(3)]
+        k = min(1.0, dt / tau)
+        e_p = [p_fix[i] - p_hat[i] for i in range(3)]
+        p_hat = [p_hat[i] + k * e_p[i] for i in range(3)]
+        gain = (k * k / dt) * 0.25
+        v_hat = [v_hat[i] + k * (v_fix[i] - v_hat[i]) + gain * e_p[i] for i in range(3)]
+        p_new, v_new = np.array(p_hat), np.array(v_hat)
+        self._nav = (t_ns, p_new, v_new)
+        return p_new.copy(), v_new.copy()
+
+    def _ned_from_geodetic_floats(self, lat_deg: float, lon_deg: float, alt_m: float) -> list[float]:
+        c = self.config
+        d_lat = math.radians(lat_deg - c.home_lat_deg)
+        d_lon = math.radians(lon_deg - c.home_lon_deg)
+        return [d_lat * _EARTH_R, d_lon * _EARTH_R * math.cos(math.radians(c.home_lat_deg)), -(alt_m - c.home_alt_m)]
+
     def _send_actuators(self, time_usec: int) -> None:
         a = self._actuators
-        mav = self._sim_codec.mav
         flags = M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if a.lockstep else 0
-        msg = mav.hil_actuator_controls_encode(time_usec, a.controls16(), a.base_mode, flags)
-        self._out.append((self.config.sim_endpoint, self._sim_codec.encode(msg, time_usec * 1000)))
+        frame = self._sim_codec.pack(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, time_usec * 1000, time_usec,
+                                     a.controls16(), a.base_mode, flags)
+        self._out.append((self.config.sim_endpoint, frame))
 
     def _ned_from_geodetic(self, lat_deg: float, lon_deg: float, alt_m: float) -> Vec:
         c = self.config

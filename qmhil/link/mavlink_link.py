@@ -43,7 +43,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qmhil.link.codec import CodecStats, MavCodec, SigningConfig, decode_param_value, encode_param_value, mavlink
+from qmhil.link.codec import (
+    CodecStats,
+    MavCodec,
+    SigningConfig,
+    decode_param_value,
+    encode_param_value,
+    mavlink,
+    spec_encoder_name,
+)
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, describe_custom_mode, main_mode_of
 from qmhil.rotations import vec_norm
 
@@ -188,7 +196,7 @@ class AgentLink:
     def __init__(self, config: AgentLinkConfig, *, tap: Tap | None = None) -> None:
         self.config = config
         self.tap = tap
-        self.codec = MavCodec(config.sysid, config.compid, signing=config.signing)
+        self.codec = MavCodec(config.sysid, config.compid, signing=config.signing, lean=True)
         self.state = LinkState.WAIT_HEARTBEAT
         self.engaged = config.auto_engage
         self.last_error: str | None = None
@@ -220,6 +228,7 @@ class AgentLink:
         self._thrust_target: float | None = None
         self._ts_offset: int | None = None
         self._ts_rtt: int | None = None
+        self._mode_cache: tuple[int, str] | None = None
         # setpoint stream
         self._sp_last_ns: int | None = None
         self._sp_start_ns: int | None = None
@@ -260,18 +269,21 @@ class AgentLink:
             self._goto(LinkState.IDLE, now_ns)
 
     def telemetry(self, now_ns: int) -> Telemetry:
-        return Telemetry(
+        stats = self.codec.stats
+        hb_ns = self._hb_ns
+        t = object.__new__(Telemetry)  # frozen: filled below without __init__'s per-field object.__setattr__
+        t.__dict__.update(
             t_ns=now_ns,
             state=self.state,
             link_healthy=self.link_healthy(now_ns),
-            heartbeat_ns=self._hb_ns,
+            heartbeat_ns=hb_ns,
             autopilot=self._autopilot,
             base_mode=self._base_mode,
             custom_mode=self._custom_mode,
             system_status=self._system_status,
             armed=self.armed,
             offboard=self.offboard,
-            mode=describe_custom_mode(self._custom_mode) if self._hb_ns is not None else "UNKNOWN",
+            mode=self._mode_text() if hb_ns is not None else "UNKNOWN",
             landed_state=self._landed_state,
             q_WB=self._q.copy(),
             omega_B=self._omega.copy(),
@@ -282,12 +294,13 @@ class AgentLink:
             thrust_target_norm=self._thrust_target,
             timesync_offset_ns=self._ts_offset,
             timesync_rtt_ns=self._ts_rtt,
-            bad_packets=self.codec.stats.bad_total,
-            packets_ok=self.codec.stats.frames_ok,
+            bad_packets=stats.bad_total,
+            packets_ok=stats.frames_ok,
             setpoints_sent=self.setpoints_sent,
             setpoints_refused=self.setpoints_refused,
             last_error=self.last_error,
         )
+        return t
 
     def send_attitude_target(
         self,
@@ -305,12 +318,12 @@ class AgentLink:
             q = np.asarray(q_W_B_desired, dtype=float).reshape(4)
         except (ValueError, TypeError):
             return self._refuse("bad_shape")
-        if not np.all(np.isfinite(q)):
+        q_l = q.tolist()
+        if not all(map(math.isfinite, q_l)):
             return self._refuse("nonfinite_quaternion")
         n = vec_norm(q)
         if abs(n - 1.0) > self.config.quat_reject_tol:
             return self._refuse("nonunit_quaternion")
-        q = q / n
         if not math.isfinite(thrust_norm):
             return self._refuse("nonfinite_thrust")
         if yaw_rate is not None and not math.isfinite(yaw_rate):
@@ -319,18 +332,19 @@ class AgentLink:
         if yaw_rate is None:
             mask |= M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
         thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        msg = self.codec.mav.set_attitude_target_encode(
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+            now_ns,
             self._boot_ms(now_ns),
             self.config.target_sysid,
             self.config.target_compid,
             mask,
-            [float(x) for x in q],
+            [x / n for x in q_l],
             0.0,
             0.0,
             float(yaw_rate) if yaw_rate is not None else 0.0,
             thrust,
         )
-        self._emit(msg, now_ns)
         self._note_setpoint(now_ns)
         return True
 
@@ -567,15 +581,17 @@ class AgentLink:
         if mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
             self._on_ack(msg, now_ns)
         elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=float)
-            w = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
-            if np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and abs(vec_norm(q) - 1.0) < 0.01:
-                self._q, self._omega, self._att_ns = q / vec_norm(q), w, now_ns
+            q_l = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+            w_l = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, w_l)):
+                q = np.array(q_l)
+                n = vec_norm(q)
+                if abs(n - 1.0) < 0.01:
+                    self._q, self._omega, self._att_ns = q / n, np.array(w_l), now_ns
         elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            p = np.array([msg.x, msg.y, msg.z], dtype=float)
-            v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-            if np.all(np.isfinite(p)) and np.all(np.isfinite(v)):
-                self._p, self._v, self._pos_ns = p, v, now_ns
+            pv = (float(msg.x), float(msg.y), float(msg.z), float(msg.vx), float(msg.vy), float(msg.vz))
+            if all(map(math.isfinite, pv)):
+                self._p, self._v, self._pos_ns = np.array(pv[:3]), np.array(pv[3:]), now_ns
         elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._landed_state = int(msg.landed_state)
         elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
@@ -598,6 +614,13 @@ class AgentLink:
             self.statustexts.append((now_ns, int(msg.severity), text.rstrip("\x00")))
 
     # ------------------------------------------------------------------ helpers
+    def _emit_fields(self, msgid: int, now_ns: int, *fields: Any) -> None:
+        """:meth:`_emit` of ``mav.<name>_encode(*fields)``; without a tap, no pymavlink object is built."""
+        if self.tap is None:
+            self._out.append(self.codec.pack(msgid, now_ns, *fields))
+        else:
+            self._emit(getattr(self.codec.mav, spec_encoder_name(msgid))(*fields), now_ns)
+
     def _emit(self, msg: Any, now_ns: int) -> None:
         self._out.append(self.codec.encode(msg, now_ns))
         if self.tap is not None:
@@ -626,3 +649,10 @@ class AgentLink:
 
     def _mode(self) -> str:
         return describe_custom_mode(self._custom_mode)
+
+    def _mode_text(self) -> str:
+        """:meth:`_mode`, remembered for the last custom_mode (telemetry asks at every agent tick)."""
+        cached = self._mode_cache
+        if cached is None or cached[0] != self._custom_mode:
+            cached = self._mode_cache = (self._custom_mode, describe_custom_mode(self._custom_mode))
+        return cached[1]
