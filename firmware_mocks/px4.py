@@ -58,16 +58,12 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from firmware_mocks.core import _kernel as K
 from firmware_mocks.core import quat
-from firmware_mocks.core.attitude import AttitudeParams, AttitudeState
-from firmware_mocks.core.controller import (
-    ControllerOutput,
-    ControllerParams,
-    ControllerState,
-    controller_step,
-)
+from firmware_mocks.core.attitude import AttitudeParams
+from firmware_mocks.core.controller import ControllerParams
 from firmware_mocks.core.hold import HoldParams, hold_setpoint
-from firmware_mocks.core.mixer import Rotor, RotorGeometry, thrust_newtons_to_norm
+from firmware_mocks.core.mixer import Rotor, RotorGeometry, mix, thrust_newtons_to_norm
 from firmware_mocks.px4_params import (
     INT32,
     REAL32,
@@ -312,9 +308,11 @@ class Px4MockConfig:
     None: arm with a zero integrator, as PX4 does."""
 
 
-def _core_with_integrator(integrator: Any) -> ControllerState:
-    """A fresh flight-core state whose rate integrator holds ``integrator`` (rad/s², body FRD)."""
-    return ControllerState(attitude=AttitudeState(integrator=np.array(integrator, dtype=float).reshape(3)))
+def _reset_core(mem: Vec, integrator: Any = None) -> None:
+    """A fresh flight-core memory (in place), its rate integrator at ``integrator`` (rad/s², body FRD) if given."""
+    mem[:] = 0.0
+    if integrator is not None:
+        mem[K.M_INT:K.M_INT + 3] = np.array(integrator, dtype=float).reshape(3)
 
 
 # ------------------------------------------------------------------------------------------ setpoints
@@ -384,9 +382,13 @@ class Px4Mock:
         self._nav: tuple[int, Vec, Vec] | None = None  # (t_ns, p̂, v̂) of the position estimator
         self._ctrl_params = cfg.controller
         self._hold_params = cfg.hold
+        K.load_kernels()
+        self._mem = np.zeros(K.M_SIZE)
+        """Flight-core memory (rate integrator, derivative filter, saturation flag; see firmware_mocks.core._kernel)."""
         self._apply_params()
-        self._ctrl_state = ControllerState()
-        self._ctrl_out: ControllerOutput | None = None
+        self._kout = np.zeros(K.out_size(geom.n_rotors))
+        self._rate_sp: tuple[float, float, float] | None = None
+        """Body-rate setpoint of the last control step (None: no control step since the core was reset)."""
         self._active_sp: _Setpoint | None = None
         self._next_control_ns: int | None = None
         self._actuators = ActuatorControls(0, (0.0,) * geom.n_rotors, False, self._base_mode())
@@ -449,7 +451,7 @@ class Px4Mock:
         integ = np.asarray(integrator, dtype=float).reshape(3)
         if not np.all(np.isfinite(integ)):
             raise ValueError("preset_rate_integrator: non-finite integrator")
-        self._ctrl_state = _core_with_integrator(integ)
+        _reset_core(self._mem, integ)
 
     def on_vehicle_state(self, state: VehicleStateLike) -> None:
         """Latest estimate from the plant (in-process path; HIL bytes go to ``receive_sim``)."""
@@ -616,6 +618,14 @@ class Px4Mock:
         self._ctrl_params = ControllerParams(
             attitude=att, geometry=geom, allow_thrust_increase=p.get_int("MC_AIRMODE") != 0
         )
+        g = att._arrays
+        self._prm = np.concatenate([g.k_att_eff, g.max_rate, g.kp, g.ki, g.kd, g.int_limit, g.inertia.ravel(),
+                                    [float(att.yaw_weight), float(att.d_lpf_hz)]]).astype(float)
+        assert self._prm.shape == (K.P_SIZE,)
+        b, f_max, curve = geom._mix_arrays
+        self._mix_rows = np.array(b, dtype=float, order="C")
+        self._mix_fmax = np.array(f_max, dtype=float)
+        self._mix_curve = np.array(curve, dtype=float)
         self._hold_params = replace(
             self._hold_params, hover_thrust_norm=float(np.clip(p.get_float("MPC_THR_HOVER"), 0.05, 0.95))
         )
@@ -891,7 +901,7 @@ class Px4Mock:
         self._armed_at_ns = now_ns
         self._was_airborne = False
         trim = self.config.bench_rate_integrator
-        self._ctrl_state = ControllerState() if trim is None else _core_with_integrator(trim)
+        _reset_core(self._mem, trim)
         self._landed = True
         self._landed_since_ns = now_ns
         if self._estimate is not None:
@@ -901,7 +911,7 @@ class Px4Mock:
 
     def _disarm(self, now_ns: int, why: str) -> None:
         self.armed = False
-        self._ctrl_state = ControllerState()
+        _reset_core(self._mem)
         self._landed = True
         self._event(now_ns, "disarmed", why)
 
@@ -989,30 +999,31 @@ class Px4Mock:
         e = self._estimate
         n = self._ctrl_params.geometry.n_rotors
         if not self.armed or self.nav_state == NavState.TERMINATION or e is None:
-            self._ctrl_state = ControllerState()
-            self._ctrl_out = None
+            _reset_core(self._mem)
+            self._rate_sp = None
             self._active_sp = None
             self._actuators = ActuatorControls(t_ns, (0.0,) * n, self.armed, self._base_mode())
             return
         sp = self._current_setpoint(t_ns, e)
         self._active_sp = sp
-        self._ctrl_state, out = controller_step(
-            self._ctrl_state,
-            e.q_WB,
-            e.omega_B,
-            sp.thrust_norm,
-            self._ctrl_params,
-            dt_s,
-            q_sp=sp.q_sp,
-            rate_sp_B=sp.rate_sp_B,
-            yaw_rate_ff=sp.yaw_rate_ff,
-        )
-        self._ctrl_out = out
+        # controller_step (attitude or rate loop, mixer) in one compiled call (firmware_mocks.core._kernel)
+        use_rate = sp.q_sp is None
+        target = sp.rate_sp_B if use_rate else sp.q_sp
+        assert target is not None
+        out = self._kout
+        status = K.control_step(e.q_WB, e.omega_B, target, use_rate, sp.yaw_rate_ff, sp.thrust_norm, dt_s,
+                                self._mem, self._prm, self._mix_rows, self._mix_fmax, self._mix_curve, out)
+        if status == K.MIX_IN_PYTHON:  # the mixer's prioritised (saturated) path
+            p = self._ctrl_params
+            _, commands, saturated = mix(float(out[K.O_THRUST_N]), out[K.O_TORQUE:K.O_TORQUE + 3].copy(),
+                                         p.geometry, allow_thrust_increase=p.allow_thrust_increase)
+            self._mem[K.M_SAT] = 1.0 if saturated else 0.0
+            out[K.O_ROTORS + n:K.O_ROTORS + 2 * n] = commands
+            K.clip_commands(out, n)
+        self._rate_sp = (float(out[0]), float(out[1]), float(out[2]))
         self.counters.control_steps += 1
         # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did); np.clip's comparisons, so −0.0 stays −0.0
-        u = tuple(0.0 if x != x else (0.0 if x < 0.0 else (1.0 if x > 1.0 else x))
-                  for x in out.motor_commands_u.tolist())
-        self._actuators = ActuatorControls(t_ns, u, True, self._base_mode())
+        self._actuators = ActuatorControls(t_ns, tuple(out[K.O_ROTORS + 2 * n:].tolist()), True, self._base_mode())
 
     def _current_setpoint(self, t_ns: int, e: VehicleEstimate) -> _Setpoint:
         if self.nav_state == NavState.OFFBOARD and self._offboard_sp is not None:
@@ -1136,14 +1147,11 @@ class Px4Mock:
                 landed = M.MAV_LANDED_STATE_IN_AIR
             return (M.MAV_VTOL_STATE_UNDEFINED, landed)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            sp, out = self._active_sp, self._ctrl_out
-            if sp is None or out is None:
+            sp, rate = self._active_sp, self._rate_sp
+            if sp is None or rate is None:
                 return None
             q = sp.q_sp if sp.q_sp is not None else (e.q_WB if e is not None else np.array([1.0, 0, 0, 0]))
-            r = out.rate_sp_B
-            return (
-                ms, sp.type_mask, [float(x) for x in q], float(r[0]), float(r[1]), float(r[2]), sp.thrust_norm
-            )
+            return (ms, sp.type_mask, [float(x) for x in q], rate[0], rate[1], rate[2], sp.thrust_norm)
         if e is None:
             return None  # no estimate yet: no state telemetry (PX4 does not publish invalid estimates)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
