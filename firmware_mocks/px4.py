@@ -1256,31 +1256,36 @@ class Px4Mock:
             self._nav = (t_ns, p0.copy(), v0.copy())
             return p0, v0
         _, p_arr, v_arr = nav
-        p_hat, v_hat = p_arr.tolist(), v_arr.tolist()
+        p0, p1, p2 = p_arr.tolist()
+        v0, v1, v2 = v_arr.tolist()
         w, x, y, z = q
         n = math.sqrt(w * w + x * x + y * y + z * z)
         if not math.isfinite(n) or n < 1e-12:
             raise ValueError(f"cannot normalise quaternion {np.array(q)!r}")
         w, x, y, z = w / n, x / n, y / n, z / n
-        r = (
-            (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
-        )
         a0, a1, a2 = accel_B
-        a_w = [r[0][0] * a0 + r[0][1] * a1 + r[0][2] * a2,
-               r[1][0] * a0 + r[1][1] * a1 + r[1][2] * a2,
-               r[2][0] * a0 + r[2][1] * a1 + r[2][2] * a2 + _G]
-        if not all(map(math.isfinite, a_w)):
-            a_w = [0.0, 0.0, 0.0]
-        p_hat = [p_hat[i] + v_hat[i] * dt + 0.5 * a_w[i] * dt * dt for i in range(3)]
-        v_hat = [v_hat[i] + a_w[i] * dt for i in range(3)]
+        # a_W = R(q) f_B + g, R written out row by row (quat.to_rotation_matrix)
+        aw0 = (1 - 2 * (y * y + z * z)) * a0 + 2 * (x * y - w * z) * a1 + 2 * (x * z + w * y) * a2
+        aw1 = 2 * (x * y + w * z) * a0 + (1 - 2 * (x * x + z * z)) * a1 + 2 * (y * z - w * x) * a2
+        aw2 = 2 * (x * z - w * y) * a0 + 2 * (y * z + w * x) * a1 + (1 - 2 * (x * x + y * y)) * a2 + _G
+        if not (math.isfinite(aw0) and math.isfinite(aw1) and math.isfinite(aw2)):
+            aw0 = aw1 = aw2 = 0.0
+        p0 = p0 + v0 * dt + 0.5 * aw0 * dt * dt
+        p1 = p1 + v1 * dt + 0.5 * aw1 * dt * dt
+        p2 = p2 + v2 * dt + 0.5 * aw2 * dt * dt
+        v0 = v0 + aw0 * dt
+        v1 = v1 + aw1 * dt
+        v2 = v2 + aw2 * dt
         k = min(1.0, dt / tau)
-        e_p = [p_fix[i] - p_hat[i] for i in range(3)]
-        p_hat = [p_hat[i] + k * e_p[i] for i in range(3)]
+        f0, f1, f2 = p_fix
+        e0, e1, e2 = f0 - p0, f1 - p1, f2 - p2
+        p0, p1, p2 = p0 + k * e0, p1 + k * e1, p2 + k * e2
         gain = (k * k / dt) * 0.25
-        v_hat = [v_hat[i] + k * (v_fix[i] - v_hat[i]) + gain * e_p[i] for i in range(3)]
-        p_new, v_new = np.array(p_hat), np.array(v_hat)
+        g0, g1, g2 = v_fix
+        v0 = v0 + k * (g0 - v0) + gain * e0
+        v1 = v1 + k * (g1 - v1) + gain * e1
+        v2 = v2 + k * (g2 - v2) + gain * e2
+        p_new, v_new = np.array((p0, p1, p2)), np.array((v0, v1, v2))
         self._nav = (t_ns, p_new, v_new)
         return p_new.copy(), v_new.copy()
 

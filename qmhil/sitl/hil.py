@@ -46,28 +46,32 @@ def _hil_fields(t_ns: int, s: VehicleSensors, home: tuple[float, float, float]
                 ) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
     """The ``*_encode`` arguments of HIL_STATE_QUATERNION and HIL_SENSOR (Python scalars)."""
     lat0, lon0, alt0 = home
-    p = np.asarray(s.p_WB, float).tolist()
-    v = np.asarray(s.v_WB, float).tolist()
-    lat = lat0 + math.degrees(p[0] / _EARTH_R)
-    lon = lon0 + math.degrees(p[1] / (_EARTH_R * math.cos(math.radians(lat0))))
-    alt = alt0 - p[2]
+    p0, p1, p2 = np.asarray(s.p_WB, float).tolist()
+    v0, v1, v2 = np.asarray(s.v_WB, float).tolist()
+    lat = lat0 + math.degrees(p0 / _EARTH_R)
+    lon = lon0 + math.degrees(p1 / (_EARTH_R * math.cos(math.radians(lat0))))
+    alt = alt0 - p2
     us = int(t_ns // 1000)
-    acc = np.asarray(s.accel_B, float).tolist()
-    gyro = np.asarray(s.omega_B, float).tolist()
-    # round half to even, clipped to ±32767 (numpy's round/clip on one float)
-    acc_mg = [int(min(max(round(a / _G * 1000.0), -32767), 32767)) for a in acc]
-    vel_cm = [int(min(max(round(x * 100.0), -32767), 32767)) for x in v]
+    a0, a1, a2 = np.asarray(s.accel_B, float).tolist()
+    g0, g1, g2 = np.asarray(s.omega_B, float).tolist()
     state = (
-        us, np.asarray(s.q_WB, float).tolist(), gyro[0], gyro[1], gyro[2],
+        us, np.asarray(s.q_WB, float).tolist(), g0, g1, g2,
         int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-        vel_cm[0], vel_cm[1], vel_cm[2], 0, 0, acc_mg[0], acc_mg[1], acc_mg[2],
+        _i16(v0 * 100.0), _i16(v1 * 100.0), _i16(v2 * 100.0), 0, 0,
+        _i16(a0 / _G * 1000.0), _i16(a1 / _G * 1000.0), _i16(a2 / _G * 1000.0),
     )  # fmt: skip
     pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
     sensor = (
-        us, acc[0], acc[1], acc[2], gyro[0], gyro[1], gyro[2],
+        us, a0, a1, a2, g0, g1, g2,
         0.21, 0.01, 0.43, pressure_hpa, 0.0, alt, 20.0, _FIELDS_ALL, 0,
     )  # fmt: skip
     return state, sensor
+
+
+def _i16(x: float) -> int:
+    """Round half to even, clipped to ±32767 (numpy's round/clip on one float; int16 wire fields)."""
+    r = round(x)
+    return -32767 if r < -32767 else (32767 if r > 32767 else r)
 
 
 def motor_commands(msg: Any, n_rotors: int = 4) -> np.ndarray:
