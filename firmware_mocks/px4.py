@@ -921,11 +921,10 @@ class Px4Mock:
             self._sp_last_ns is None or now_ns - self._sp_last_ns > self._loss_timeout_ns()
         ):
             self._offboard_lost(now_ns)
-        dll_act = self.params.get_int("NAV_DLL_ACT")
         if (
-            dll_act
+            self._gcs_heartbeat_ns is not None
+            and (dll_act := self.params.get_int("NAV_DLL_ACT"))
             and self.armed
-            and self._gcs_heartbeat_ns is not None
             and now_ns - self._gcs_heartbeat_ns > self.params.get_float("COM_DL_LOSS_T") * _NS
             and self.failsafe is None
         ):
@@ -968,10 +967,11 @@ class Px4Mock:
         hover = self._hold_params.hover_thrust_norm
         if e is None:
             return
-        still = abs(float(e.v_WB[2])) < 0.25 and quat.norm(e.v_WB[:2]) < 0.5
+        vz = abs(float(e.v_WB[2]))
+        still = vz < 0.25 and quat.norm(e.v_WB[:2]) < 0.5
         still = still and quat.norm(e.omega_B) < 0.5
         # Ground contact: low thrust without falling, or (Land) commanding a descent that does not happen.
-        descent_blocked = self.nav_state in _LAND_LIKE and abs(float(e.v_WB[2])) < 0.1
+        descent_blocked = self.nav_state in _LAND_LIKE and vz < 0.1
         contact = still and (thrust < 0.6 * hover or descent_blocked)
         if not contact:
             self._ground_contact_since_ns = None
@@ -986,9 +986,9 @@ class Px4Mock:
                 self._landed = True
                 self._landed_since_ns = now_ns
                 self._event(now_ns, "landed", "landed")
-        disarm_land = self.params.get_float("COM_DISARM_LAND")
-        disarm_prflt = self.params.get_float("COM_DISARM_PRFLT")
         if self._landed and self._landed_since_ns is not None:
+            disarm_land = self.params.get_float("COM_DISARM_LAND")
+            disarm_prflt = self.params.get_float("COM_DISARM_PRFLT")
             if self._was_airborne and disarm_land > 0 and now_ns - self._landed_since_ns >= disarm_land * _NS:
                 self._disarm(now_ns, "auto-disarm after landing")
             elif not self._was_airborne and disarm_prflt > 0 and now_ns - self._armed_at_ns >= disarm_prflt * _NS:
@@ -1185,9 +1185,9 @@ class Px4Mock:
         mid = msg.get_msgId()
         if mid == M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
             t_ns = int(msg.time_usec) * 1000
-            q_l = [float(x) for x in msg.attitude_quaternion]
-            lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
-            p_l = self._ned_from_geodetic_floats(lat, lon, alt)
+            q0, q1, q2, q3 = msg.attitude_quaternion
+            q_l = [float(q0), float(q1), float(q2), float(q3)]
+            p_l = self._ned_from_geodetic_floats(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
             v_l = [float(msg.vx) * 0.01, float(msg.vy) * 0.01, float(msg.vz) * 0.01]
             prev = self._estimate
             accel = (prev.accel_B if prev is not None else
@@ -1198,12 +1198,7 @@ class Px4Mock:
             else:
                 p, v = np.array(p_l), np.array(v_l)
             self._estimate = VehicleEstimate(
-                t_ns=t_ns,
-                q_WB=q,
-                omega_B=np.array([float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)]),
-                p_WB=p,
-                v_WB=v,
-                accel_B=accel,
+                t_ns, q, np.array([float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)]), p, v, accel
             )
         elif mid == M.MAVLINK_MSG_ID_HIL_SENSOR:
             t_ns = int(msg.time_usec) * 1000
