@@ -47,7 +47,7 @@ from qmhil.link.codec import MavCodec, mavlink
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic
 from qmhil.plant import Plant, PlantState
 from qmhil.procs.common import LoopMeter, bus_config, emit_stats, log, stop_on_signals
-from qmhil.sitl.hil import StreamFramer, armed, hil_messages, motor_commands
+from qmhil.sitl.hil import StreamFramer, armed, hil_frames, motor_commands
 
 __all__ = ["ContactLog", "initial_plant_state", "main"]
 
@@ -228,6 +228,7 @@ def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = N
 def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event, speed: float,
          duration_s: float | None, sync: NodeSync | None) -> dict[str, Any]:
     plant = Plant(sc)
+    plant.load_kernels()  # before the autopilots' first lockstep wait, not inside it
     rng = np.random.default_rng(sc.random_seed)
     ps = initial_plant_state(sc, plant)
     n = len(sc.vehicles)
@@ -305,7 +306,7 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
             next_hil += hil_ns
             for ap in aps:
                 try:
-                    data = b"".join(ap.codec.encode(m, t) for m in hil_messages(ap.codec.mav, t, sensors[ap.index]))
+                    data = hil_frames(ap.codec, t, sensors[ap.index])
                 except (struct.error, OverflowError, ValueError) as e:  # a state beyond the wire's ranges
                     raise PlantError(f"vehicle {ap.index}: state not representable in HIL messages at "
                                      f"t_run = {ps.t_ns * 1e-9:.3f} s ({e})") from None
@@ -423,7 +424,7 @@ def _accept_all(servers: list[socket.socket], stop: threading.Event) -> list[_Au
             c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conns[i] = c
             log("plant", f"autopilot {i} connected from {addr[0]}:{addr[1]}")
-    return [_Autopilot(i, c, StreamFramer(MavCodec(i + 1, _SIM_COMPID)), MavCodec(i + 1, _SIM_COMPID))
+    return [_Autopilot(i, c, StreamFramer(MavCodec(i + 1, _SIM_COMPID, lean=True)), MavCodec(i + 1, _SIM_COMPID))
             for i, c in sorted(conns.items())]  # fmt: skip
 
 

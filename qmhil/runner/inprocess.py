@@ -157,6 +157,7 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     rng = np.random.default_rng(sc.random_seed)
     duration = sc.duration_s if duration_s is None else duration_s
     plant = Plant(sc)
+    plant.load_kernels()  # not inside the timed loop
     sup = SupervisorLogic(sc)
     n = len(sc.vehicles)
     agents = [AgentLogic(sc, i) for i in range(n)]
