@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import msgspec
 import numpy as np
 
 from qmhil import __version__
@@ -119,6 +120,7 @@ class _State:
         self.params: dict[int, AutopilotParams] = {}
         self.scene: TeamScene | None = None
         self.next_scene_ns = 0
+        self.mavlink_routes: dict[str, tuple[tuple[int, str, str], TopicSpec] | None] = {}
 
 
 def _write_scene(msg: PlantTruth, rx_ns: int, rec: McapRecorder, st: _State) -> None:
@@ -195,27 +197,48 @@ def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
     st.last_t = max(st.last_t, msg.t_ns)
 
 
-def _write_mavlink(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
-                   st: _State) -> None:
+class _Stamp(msgspec.Struct):
+    """The one field the recorder reads from a MAVLink tap's payload (the rest is recorded as received)."""
+
+    t_ns: int
+
+
+_STAMP = msgspec.json.Decoder(_Stamp)
+_MAX_ROUTES = 4096
+
+
+def _mavlink_route(key: str, keys: TeamKeys) -> tuple[tuple[int, str, str], TopicSpec] | None:
+    """(vehicle, direction, message name) and the schema of a MAVLink tap key, or ``None``."""
     parsed = parse_mavlink_topic(key) if key.startswith(keys.prefix + "/") else None
     spec = mavlink_spec(parsed[2], stamp=False) if parsed is not None else None
+    if parsed is None or spec is None:
+        return None
+    return parsed, spec
+
+
+def _write_mavlink(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
+                   st: _State) -> None:
+    routes = st.mavlink_routes
+    if key in routes:
+        route = routes[key]
+    else:
+        route = _mavlink_route(key, keys)
+        if len(routes) < _MAX_ROUTES:  # a flood of made-up keys cannot grow the cache without bound
+            routes[key] = route
     try:
-        if parsed is None or spec is None:
+        if route is None:
             raise MessageError(f"no schema for key {key}")
-        t_ns = json.loads(data).get("t_ns")
-        if not isinstance(t_ns, int) or isinstance(t_ns, bool):
-            raise MessageError(f"{key}: t_ns must be an integer")
-    except (ValueError, AttributeError, MessageError) as e:  # not JSON, not an object, no schema or stamp
+        t_ns = _STAMP.decode(data).t_ns  # not JSON, not an object, no integer t_ns: ValueError
+    except (ValueError, MessageError) as e:
         counts["invalid"] += 1
         rec.write(f"{keys.prefix}/_invalid", st.last_t, {"key": key, "error": str(e)[:500],
                                                          "payload": data[:500].decode("utf-8", "replace")},
                   log_time_ns=rx_ns)
         return
-    assert parsed is not None and spec is not None
     if key not in st.registered:
+        (vehicle, direction, _name), spec = route
         rec.register(key, TopicSpec(spec.schema_name, spec.schema, stamp=False,
-                                    metadata={"key": key, "vehicle": str(parsed[0]),
-                                              "direction": DIRECTIONS[parsed[1]]}))
+                                    metadata={"key": key, "vehicle": str(vehicle), "direction": DIRECTIONS[direction]}))
         st.registered.add(key)
     rec.write_raw(key, data, t_ns, rx_ns)
     counts["messages"] += 1
