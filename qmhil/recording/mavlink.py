@@ -156,11 +156,22 @@ class MavlinkBusTap:
 
 
 def zenoh_put(session: Any) -> Callable[[str, bytes], None]:
-    """``put(key, data)`` on a Zenoh session: DATA_LOW priority, dropped under congestion (never blocks)."""
+    """``put(key, data)`` on a Zenoh session: DATA_LOW priority, dropped under congestion (never blocks).
+
+    Each key gets a declared publisher on its first message (a ``session.put`` per message costs several
+    times a declared publisher's put); the keys are one per message type and direction, a few dozen."""
     import zenoh
 
     cc, prio = zenoh.CongestionControl.DROP, zenoh.Priority.DATA_LOW
-    return lambda key, data: session.put(key, data, congestion_control=cc, priority=prio)
+    pubs: dict[str, Any] = {}
+
+    def put(key: str, data: bytes) -> None:
+        pub = pubs.get(key)
+        if pub is None:
+            pub = pubs[key] = session.declare_publisher(key, congestion_control=cc, priority=prio)
+        pub.put(data)
+
+    return put
 
 
 # ---------------------------------------------------------------------------------------------- private
