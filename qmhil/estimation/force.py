@@ -35,7 +35,10 @@ One estimator instance is not thread-safe.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
@@ -162,6 +165,12 @@ class KalmanForceEstimator:
         self._update_memo: dict[tuple[bytes, float], tuple[float, float, bytes, float]] = {}
         self._sym_memo: dict[bytes, tuple[bytes, bool]] = {}
         self._P0_bytes, self._P0_00 = self._P0.tobytes(), float(self._P0[0, 0])
+        self._gated_arrays: dict[tuple[tuple[int, ...], ...], Vec] = {}
+        self._x0 = np.zeros((2, 1))
+        self._x0.flags.writeable = False
+        # the state this estimator returned last, with its covariance bytes, gate counters and floats
+        self._last: tuple[KalmanForceState, bytes, tuple[tuple[int, ...], ...], tuple[float, ...],
+                          tuple[float, ...]] | None = None
 
     def init_state(self) -> KalmanForceState:
         p = self.params
@@ -205,92 +214,118 @@ class KalmanForceEstimator:
             F, Q = self._F_nominal, self._Q_nominal
         else:
             F, Q = constant_rate_model(dt_s, p.q_N2_s3)
+        last = self._last
+        if last is not None and last[0] is state:  # the state this estimator returned last: its floats and bytes
+            _, P_bytes, gated_in_row, f_old, fdot_old = last
+        else:
+            P_bytes = np.ascontiguousarray(state.P, dtype=np.float64).tobytes()
+            gated_in_row = tuple(tuple(row) for row in state.gated_in_row.tolist())
+            f_old, fdot_old = tuple(state.f_W.tolist()), tuple(state.fdot_W.tolist())
         n_nonfinite = state.n_nonfinite + n_bad
-        fast = self._shared_covariance_step(state, F, Q, nominal, z_ft, z_res, n_nonfinite)
-        if fast is not None:
-            return fast
-        return self._per_axis_step(state, F, Q, nominal, z_ft, z_res, n_nonfinite)
+        out = None
+        if gated_in_row == _NOT_GATED:
+            out = self._shared_covariance_step(state, P_bytes, f_old, fdot_old, F, Q, nominal, z_ft, z_res,
+                                               n_nonfinite)
+        if out is None:
+            out = self._per_axis_step(state, P_bytes, gated_in_row, f_old, fdot_old, F, Q, nominal, z_ft, z_res,
+                                      n_nonfinite)
+        new_state, P_new, gated_new, f_new, fdot_new = out
+        self._last = (new_state, P_new, gated_new, tuple(f_new), tuple(fdot_new))
+        return new_state, f_new, fdot_new
 
     def _per_axis_step(
         self,
         state: KalmanForceState,
+        P_bytes: bytes,
+        gated: tuple[tuple[int, ...], ...],
+        f_old: tuple[float, ...],
+        fdot_old: tuple[float, ...],
         F: Vec,
         Q: Vec,
         nominal: bool,
         z_ft: list[float] | None,
         z_res: list[float] | None,
         n_nonfinite: int,
-    ) -> tuple[KalmanForceState, list[float], list[float]]:
+    ) -> tuple[KalmanForceState, bytes, tuple[tuple[int, ...], ...], list[float], list[float]]:
         """Each axis on its own: predict, then per measurement the gate, a reset after too many gated
         samples in a row, and the update. The covariances go through filterpy (:meth:`_predict_cov`,
         :meth:`_update_cov`, handled as their bytes); the state vector's arithmetic is filterpy's on floats."""
         p = self.params
         (f00, f01), (f10, f11) = F.tolist()
-        f_old, fdot_old = state.f_W.tolist(), state.fdot_W.tolist()
         f_new = [0.0, 0.0, 0.0]
         fdot_new = [0.0, 0.0, 0.0]
-        P_bytes = np.ascontiguousarray(state.P, dtype=np.float64).tobytes()
         parts = []
-        gated_in_row = state.gated_in_row.tolist()
+        gated_in_row = [list(gated[0]), list(gated[1])]
         n_gated = state.n_gated
+        gate = p.gate_nis
+        reacquire = p.reacquire_after_n
+        channels = ((0, z_ft, p.r_ft_N2), (1, z_res, p.r_residual_N2))
         for axis in range(3):
             x0, x1 = f_old[axis], fdot_old[axis]
             x0, x1 = f00 * x0 + f01 * x1, f10 * x0 + f11 * x1  # x = F x
             P, p00 = self._predict_cov(P_bytes[32 * axis:32 * axis + 32], F, Q, nominal)
-            for channel, (z, r) in enumerate(((z_ft, p.r_ft_N2), (z_res, p.r_residual_N2))):
+            sym: tuple[bytes, bool] | None = None  # the symmetrised P and whether it is finite, if known
+            for channel, z, r in channels:
                 if z is None:
                     continue
                 innovation = z[axis] - x0
                 s = p00 + r
-                if p.gate_nis is not None and innovation * innovation / s > p.gate_nis:
-                    gated_in_row[channel][axis] += 1
-                    if gated_in_row[channel][axis] < p.reacquire_after_n:
+                if gate is not None and innovation * innovation / s > gate:
+                    row = gated_in_row[channel]
+                    row[axis] += 1
+                    if row[axis] < reacquire:
                         n_gated += 1
                         continue
                     # The gate has fired too often in a row: the force has changed, not spiked.
                     P, p00 = self._P0_bytes, self._P0_00
                 gated_in_row[channel][axis] = 0
-                k0, k1, P, p00 = self._update_cov(P, r)
+                k0, k1, P, p00, sym = self._update_cov(P, r)
                 y = z[axis] - x0
                 x0, x1 = x0 + k0 * y, x1 + k1 * y  # x = x + K y
-            P_sym, finite = self._symmetrised(P)
+            P_sym, finite = sym if sym is not None else self._symmetrised(P)
             if not (math.isfinite(x0) and math.isfinite(x1) and finite):  # pragma: no cover - defensive
                 x0, x1 = f_old[axis], fdot_old[axis]
                 P_sym = self._symmetrised(self._P0_bytes)[0]
             f_new[axis], fdot_new[axis] = x0, x1
             parts.append(P_sym)
 
-        new_state = KalmanForceState(
-            f_W=_frozen_floats(f_new),
-            fdot_W=_frozen_floats(fdot_new),
-            P=np.frombuffer(b"".join(parts), dtype=np.float64).reshape(3, 2, 2),  # read-only (bytes)
-            gated_in_row=_frozen(np.array(gated_in_row, dtype=np.int64)),
-            n_nonfinite=n_nonfinite,
-            n_gated=n_gated,
+        P_new = b"".join(parts)
+        gated_new = (tuple(gated_in_row[0]), tuple(gated_in_row[1]))
+        gated_arr = self._gated_arrays.get(gated_new)
+        if gated_arr is None:
+            gated_arr = _frozen(np.array(gated_new, dtype=np.int64))
+            _memo_put(self._gated_arrays, gated_new, gated_arr)
+        new_state = _new_kalman_state(
+            _frozen_floats(f_new),
+            _frozen_floats(fdot_new),
+            np.frombuffer(P_new, dtype=np.float64).reshape(3, 2, 2),  # read-only (bytes)
+            gated_arr,
+            n_nonfinite,
+            n_gated,
         )
-        return new_state, f_new, fdot_new
+        return new_state, P_new, gated_new, f_new, fdot_new
 
     def _shared_covariance_step(
         self,
         state: KalmanForceState,
+        P_bytes: bytes,
+        f: tuple[float, ...],
+        fdot: tuple[float, ...],
         F: Vec,
         Q: Vec,
         nominal: bool,
         z_ft: list[float] | None,
         z_res: list[float] | None,
         n_nonfinite: int,
-    ) -> tuple[KalmanForceState, list[float], list[float]] | None:
+    ) -> tuple[KalmanForceState, bytes, tuple[tuple[int, ...], ...], list[float], list[float]] | None:
         """The common case: the three axes share one model, one R and (while no axis has been gated) one
         covariance, so one gain serves all three. Returns None when an axis needs the per-axis path
         (gating, a reset, or diverged covariances)."""
-        if state.gated_in_row.any():
-            return None
-        cov = self._shared_cov(state.P, F, Q, nominal, z_ft is not None, z_res is not None)
+        cov = self._shared_cov(P_bytes, F, Q, nominal, z_ft is not None, z_res is not None)
         if cov is None:
             return None
-        gains, P_stack, P_finite = cov
+        gains, P_stack, P_stack_bytes, P_finite = cov
         (f00, f01), (f10, f11) = F.tolist()
-        f, fdot = state.f_W.tolist(), state.fdot_W.tolist()
         x0 = [f00 * f[a] + f01 * fdot[a] for a in range(3)]  # the predicted state of every axis
         x1 = [f10 * f[a] + f11 * fdot[a] for a in range(3)]
         gate = self.params.gate_nis
@@ -304,54 +339,53 @@ class KalmanForceEstimator:
             x1 = [x1[a] + k1 * innov[a] for a in range(3)]
         if not (P_finite and all(map(math.isfinite, x0)) and all(map(math.isfinite, x1))):  # pragma: no cover
             return None
-        new_state = KalmanForceState(
-            f_W=_frozen_floats(x0),
-            fdot_W=_frozen_floats(x1),
-            P=P_stack,
-            gated_in_row=state.gated_in_row,
-            n_nonfinite=n_nonfinite,
-            n_gated=state.n_gated,
+        new_state = _new_kalman_state(
+            _frozen_floats(x0), _frozen_floats(x1), P_stack, state.gated_in_row, n_nonfinite, state.n_gated
         )
-        return new_state, x0, x1
+        return new_state, P_stack_bytes, _NOT_GATED, x0, x1
 
     def _shared_cov(
-        self, P_all: Vec, F: Vec, Q: Vec, nominal: bool, has_ft: bool, has_res: bool
-    ) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bool] | None:
-        """The shared path's covariance part, through filterpy: None if the axes' covariances differ,
-        else per measurement channel (F/T, residual) the innovation variance S and the gain K, the
-        posterior covariance stacked for the three axes (read-only) and whether it is finite.
+        self, P_bytes: bytes, F: Vec, Q: Vec, nominal: bool, has_ft: bool, has_res: bool
+    ) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bytes, bool] | None:
+        """The shared path's covariance part, through filterpy: None if the axes' covariances (the bytes
+        of the (3, 2, 2) stack) differ, else per measurement channel (F/T, residual) the innovation variance
+        S and the gain K, the posterior covariance stacked for the three axes (read-only, and its bytes) and
+        whether it is finite.
 
         The gain and the covariance do not depend on the measurements or the state, only on the prior
         covariance: for the nominal step the answer is memoised by the prior's exact bits, so filterpy
         runs while the Riccati recursion moves (after start-up or a reset) and not once it has reached
         its fixed point, where every tick would recompute the same numbers."""
-        key = (P_all.tobytes(), has_ft, has_res) if nominal else None
+        key = (P_bytes, has_ft, has_res) if nominal else None
         if key is not None:
             hit = self._shared_memo.get(key, _MISS)
             if hit is not _MISS:
                 return hit  # type: ignore[no-any-return]
         # after a gated sample the axes' covariances differ, then re-converge along the same Riccati
         # recursion: share again once they agree to 1e-9 (relative)
-        tol = 1e-12 + 1e-9 * float(np.abs(P_all[0]).max())
-        result: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bool] | None = None
-        if float(np.abs(P_all[1:] - P_all[0]).max()) <= tol:
+        P_all = _STACK.unpack(P_bytes)
+        a0 = P_all[0:4]
+        tol = 1e-12 + 1e-9 * max(abs(a0[0]), abs(a0[1]), abs(a0[2]), abs(a0[3]))
+        result: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bytes, bool] | None = None
+        if all(abs(P_all[i] - a0[i % 4]) <= tol for i in range(4, 12)):
             p = self.params
             kf = self._kf
-            kf.x = np.zeros((2, 1))  # the covariance part does not depend on x or z
-            kf.P = np.array(P_all[0], dtype=float)
+            kf.x = self._x0  # the covariance part does not depend on x or z (filterpy rebinds, never writes x)
+            kf.P = np.frombuffer(P_bytes, dtype=np.float64, count=4).reshape(2, 2)
             kf.predict(F=F, Q=Q)
             gains = [(math.nan, 0.0, 0.0), (math.nan, 0.0, 0.0)]
             for channel, (present, r) in enumerate(((has_ft, p.r_ft_N2), (has_res, p.r_residual_N2))):
                 if not present:
                     continue
                 s_cov = float(kf.P[0, 0]) + r
-                kf.update(np.zeros((1, 1)), R=self._R[r], H=kf.H)
+                kf.update(0.0, R=self._R[r], H=kf.H)
                 k0, k1 = np.asarray(kf.K, dtype=float).reshape(2).tolist()
                 gains[channel] = (s_cov, k0, k1)
             P_axis = np.asarray(kf.P, dtype=float)
             finite = bool(np.isfinite(P_axis).all())
             P_axis = 0.5 * (P_axis + P_axis.T)
-            result = ((gains[0], gains[1]), _frozen(np.stack([P_axis, P_axis, P_axis])), finite)
+            P_stack = _frozen(np.stack([P_axis, P_axis, P_axis]))
+            result = ((gains[0], gains[1]), P_stack, P_stack.tobytes(), finite)
         if key is not None:
             _memo_put(self._shared_memo, key, result)
         return result
@@ -362,37 +396,42 @@ class KalmanForceEstimator:
         if nominal and (hit := self._predict_memo.get(P)) is not None:
             return hit
         kf = self._kf
-        kf.x = np.zeros((2, 1))
-        kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2).copy()
+        kf.x = self._x0  # filterpy rebinds x and P, never writes into them
+        kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2)
         kf.predict(F=F, Q=Q)
-        out = np.asarray(kf.P, dtype=np.float64)
+        out = kf.P
         result = (out.tobytes(), float(out[0, 0]))
         if nominal:
             _memo_put(self._predict_memo, P, result)
         return result
 
-    def _update_cov(self, P: bytes, r: float) -> tuple[float, float, bytes, float]:
-        """filterpy's gain (2 floats) and posterior covariance (bytes, [0, 0] element) of a scalar
-        measurement of variance ``r`` on the covariance with bytes ``P`` (memoised)."""
+    def _update_cov(self, P: bytes, r: float) -> tuple[float, float, bytes, float, tuple[bytes, bool]]:
+        """filterpy's gain (2 floats) and posterior covariance (bytes, [0, 0] element, and as
+        :meth:`_symmetrised`) of a scalar measurement of variance ``r`` on the covariance with bytes ``P``
+        (memoised)."""
         key = (P, r)
         if (hit := self._update_memo.get(key)) is not None:
             return hit
         kf = self._kf
-        kf.x = np.zeros((2, 1))
-        kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2).copy()
-        kf.update(np.zeros((1, 1)), R=self._R[r], H=kf.H)
-        k0, k1 = np.asarray(kf.K, dtype=float).reshape(2).tolist()
-        out = np.asarray(kf.P, dtype=np.float64)
-        result = (k0, k1, out.tobytes(), float(out[0, 0]))
+        kf.x = self._x0
+        kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2)
+        # z = 0 (a float: filterpy deep-copies z); the gain and covariance do not depend on it
+        kf.update(0.0, R=self._R[r], H=kf.H)
+        k0, k1 = kf.K.reshape(2).tolist()
+        out = kf.P.tobytes()
+        result = (k0, k1, out, _COV.unpack(out)[0], self._symmetrised(out))
         _memo_put(self._update_memo, key, result)
         return result
 
     def _symmetrised(self, P: bytes) -> tuple[bytes, bool]:
-        """½ (P + Pᵀ) as bytes, and whether P is finite (memoised)."""
+        """½ (P + Pᵀ) as bytes, and whether P is finite (memoised). On floats: numpy's elementwise
+        arithmetic, the same IEEE operations."""
         if (hit := self._sym_memo.get(P)) is not None:
             return hit
-        a = np.frombuffer(P, dtype=np.float64).reshape(2, 2)
-        result = ((0.5 * (a + a.T)).tobytes(), bool(np.isfinite(a).all()))
+        a00, a01, a10, a11 = _COV.unpack(P)
+        s01 = 0.5 * (a01 + a10)
+        result = (_COV.pack(0.5 * (a00 + a00), s01, 0.5 * (a10 + a01), 0.5 * (a11 + a11)),
+                  math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a10) and math.isfinite(a11))
         _memo_put(self._sym_memo, P, result)
         return result
 
@@ -465,9 +504,8 @@ class LowPassForceEstimator:
         y0 = state.y_W.tolist()
         u = state.u_W.tolist() if z is None else z
         y = [y0[a] + c * (u[a] - y0[a]) for a in range(3)]
-        new_state = LowPassForceState(
-            y_W=_frozen_floats(y), u_W=state.u_W if z is None else _frozen_floats(u),
-            n_nonfinite=state.n_nonfinite + n_bad,
+        new_state = _new_lowpass_state(
+            _frozen_floats(y), state.u_W if z is None else _frozen_floats(u), state.n_nonfinite + n_bad
         )
         return new_state, y, [(u[a] - y[a]) / T for a in range(3)]
 
@@ -494,7 +532,28 @@ def _frozen_floats(values: list[float]) -> Vec:
     return a
 
 
+def _fast_constructor(cls: type[S]) -> Callable[..., S]:
+    """A positional constructor of the frozen dataclass ``cls`` taking every field, for the per-step states:
+    it fills the instance's ``__dict__`` directly instead of the dataclass ``__init__``'s per-field
+    ``object.__setattr__``. The result is the same object (fields, ==, repr, replace). (As the plant's
+    qmhil/plant/physics.py.)"""
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    if hasattr(cls, "__post_init__") or hasattr(cls, "__slots__"):
+        raise TypeError(f"{cls.__name__}: __post_init__/__slots__ not supported")
+    body = "".join(f"    d[{name!r}] = {name}\n" for name in names)
+    src = f"def new({', '.join(names)}):\n    obj = object_new(cls)\n    d = obj.__dict__\n{body}    return obj\n"
+    namespace: dict[str, Any] = {"object_new": object.__new__, "cls": cls}
+    exec(src, namespace)  # noqa: S102 - generated from the dataclass's own field names, as dataclasses does
+    fn: Callable[..., S] = namespace["new"]
+    return fn
+
+
+_new_kalman_state = _fast_constructor(KalmanForceState)
+_new_lowpass_state = _fast_constructor(LowPassForceState)
 _MISS = object()
+_COV = struct.Struct("=4d")  # one axis' 2 × 2 covariance, C order
+_STACK = struct.Struct("=12d")  # the (3, 2, 2) stack
+_NOT_GATED = ((0, 0, 0), (0, 0, 0))
 _MEMO_MAX = 50_000  # entries per memo; a transient of the Riccati recursion takes a few hundred
 
 
