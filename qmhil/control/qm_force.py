@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from qmhil.config import AgentGains, VehicleConfig
 from qmhil.control import _kernel as K
+from qmhil.control._fastnew import fast_constructor
 from qmhil.model.qm import BASE_JOINT, Decomposition, QMModel, build_qm_model, decompose
 from qmhil.model.rotors import RotorLayout, rotor_layout
 
@@ -252,10 +253,10 @@ class QMForceController:
                        self._prm, o)
         thrust, _, _, _, _, _, _, _, thrust_norm, sigma, omega_c = o[K.S_THRUST:K.O_E_F].tolist()
         p_e_d, lpf = o[K.S_P_E_D:K.S_P_E_D + 3], o[K.S_LPF:K.S_LPF + 3]
-        new = ControllerState(p_e_d, o[K.S_INT_E_F:K.S_INT_E_F + 3], lpf, o[K.S_F_D_PREV:K.S_F_D_PREV + 3],
+        new = _new_controller_state(p_e_d, o[K.S_INT_E_F:K.S_INT_E_F + 3], lpf, o[K.S_F_D_PREV:K.S_F_D_PREV + 3],
                               o[K.S_FDOT_D:K.S_FDOT_D + 3], o[K.S_PHI_DOT_PREV:K.S_PHI_DOT_PREV + 3],
                               o[K.S_PHI_DDOT:K.S_PHI_DDOT + 3], thrust, o[K.S_D_NOM:K.S_D_NOM + 3])
-        out = ControllerOutput(o[K.O_Q_D:K.O_Q_D + 4], thrust_norm, thrust, o[K.O_TAU_JOINT:],
+        out = _new_controller_output(o[K.O_Q_D:K.O_Q_D + 4], thrust_norm, thrust, o[K.O_TAU_JOINT:],
                                o[K.O_E_F:K.O_E_F + 3], o[K.O_P_E:K.O_P_E + 3], p_e_d, sigma, omega_c,
                                o[K.O_TAU_L_D:K.O_TAU_L_D + 3], lpf, o[K.O_FB:K.O_FB + 3], o[K.O_ZETA:K.O_ZETA + 3])
         self._last = (new, o)
@@ -297,6 +298,10 @@ class QMForceController:
                     q[7] = t2
                 best = max(best, decompose(self.qm, q, v).sigma)
         return max(best, 1e-6)
+
+
+_new_controller_state = fast_constructor(ControllerState)
+_new_controller_output = fast_constructor(ControllerOutput)
 
 
 def _state_vector(st: ControllerState) -> Arr:

@@ -35,10 +35,8 @@ One estimator instance is not thread-safe.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
@@ -46,6 +44,8 @@ import numpy as np
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 from numpy.typing import ArrayLike, NDArray
+
+from qmhil.control._fastnew import fast_constructor
 
 __all__ = [
     "ForceEstimate",
@@ -532,24 +532,8 @@ def _frozen_floats(values: list[float]) -> Vec:
     return a
 
 
-def _fast_constructor(cls: type[S]) -> Callable[..., S]:
-    """A positional constructor of the frozen dataclass ``cls`` taking every field, for the per-step states:
-    it fills the instance's ``__dict__`` directly instead of the dataclass ``__init__``'s per-field
-    ``object.__setattr__``. The result is the same object (fields, ==, repr, replace). (As the plant's
-    qmhil/plant/physics.py.)"""
-    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
-    if hasattr(cls, "__post_init__") or hasattr(cls, "__slots__"):
-        raise TypeError(f"{cls.__name__}: __post_init__/__slots__ not supported")
-    body = "".join(f"    d[{name!r}] = {name}\n" for name in names)
-    src = f"def new({', '.join(names)}):\n    obj = object_new(cls)\n    d = obj.__dict__\n{body}    return obj\n"
-    namespace: dict[str, Any] = {"object_new": object.__new__, "cls": cls}
-    exec(src, namespace)  # noqa: S102 - generated from the dataclass's own field names, as dataclasses does
-    fn: Callable[..., S] = namespace["new"]
-    return fn
-
-
-_new_kalman_state = _fast_constructor(KalmanForceState)
-_new_lowpass_state = _fast_constructor(LowPassForceState)
+_new_kalman_state = fast_constructor(KalmanForceState)
+_new_lowpass_state = fast_constructor(LowPassForceState)
 _MISS = object()
 _COV = struct.Struct("=4d")  # one axis' 2 × 2 covariance, C order
 _STACK = struct.Struct("=12d")  # the (3, 2, 2) stack

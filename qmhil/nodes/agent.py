@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qmhil.config import Scenario
+from qmhil.control._fastnew import fast_constructor
 from qmhil.control.qm_force import (
     ControllerOutput,
     ControllerState,
@@ -101,8 +102,8 @@ class AgentLogic:
         ctrl, out, valid = c.tick(st.ctrl, x, float(cmd.yaw_d_rad), f, fdot)
         if not valid:  # a NaN never reaches an actuator
             return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
-        new = AgentState(ctrl, est, base, out, st.rejected_inputs)
-        return new, AgentOutput(out.q_d_WB, out.thrust_norm, out.joint_torque_Nm, f_hat, f_lpf, out)
+        new = _new_agent_state(ctrl, est, base, out, st.rejected_inputs)
+        return new, _new_agent_output(out.q_d_WB, out.thrust_norm, out.joint_torque_Nm, f_hat, f_lpf, out)
 
     def _hold(self, st: AgentState) -> AgentOutput:
         last = st.last
@@ -110,3 +111,7 @@ class AgentLogic:
             raise RuntimeError("agent has no safe output yet")  # only before the first valid tick
         return AgentOutput(last.q_d_WB, last.thrust_norm, last.joint_torque_Nm, np.zeros(3), np.zeros(3), last)
 
+
+
+_new_agent_state = fast_constructor(AgentState)
+_new_agent_output = fast_constructor(AgentOutput)
