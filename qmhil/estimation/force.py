@@ -165,6 +165,7 @@ class KalmanForceEstimator:
         self._update_memo: dict[tuple[bytes, float], tuple[float, float, bytes, float]] = {}
         self._sym_memo: dict[bytes, tuple[bytes, bool]] = {}
         self._P0_bytes, self._P0_00 = self._P0.tobytes(), float(self._P0[0, 0])
+        self._F_nominal_floats = self._F_nominal.tolist()
         self._gated_arrays: dict[tuple[tuple[int, ...], ...], Vec] = {}
         self._x0 = np.zeros((2, 1))
         self._x0.flags.writeable = False
@@ -251,7 +252,7 @@ class KalmanForceEstimator:
         samples in a row, and the update. The covariances go through filterpy (:meth:`_predict_cov`,
         :meth:`_update_cov`, handled as their bytes); the state vector's arithmetic is filterpy's on floats."""
         p = self.params
-        (f00, f01), (f10, f11) = F.tolist()
+        (f00, f01), (f10, f11) = self._F_nominal_floats if nominal else F.tolist()
         f_new = [0.0, 0.0, 0.0]
         fdot_new = [0.0, 0.0, 0.0]
         parts = []
@@ -325,19 +326,24 @@ class KalmanForceEstimator:
         if cov is None:
             return None
         gains, P_stack, P_stack_bytes, P_finite = cov
-        (f00, f01), (f10, f11) = F.tolist()
-        x0 = [f00 * f[a] + f01 * fdot[a] for a in range(3)]  # the predicted state of every axis
-        x1 = [f10 * f[a] + f11 * fdot[a] for a in range(3)]
+        (f00, f01), (f10, f11) = self._F_nominal_floats if nominal else F.tolist()
+        a0, a1, a2 = f
+        b0, b1, b2 = fdot
+        # the predicted state of every axis
+        x0 = [f00 * a0 + f01 * b0, f00 * a1 + f01 * b1, f00 * a2 + f01 * b2]
+        x1 = [f10 * a0 + f11 * b0, f10 * a1 + f11 * b1, f10 * a2 + f11 * b2]
         gate = self.params.gate_nis
-        for z, s_cov, k0, k1 in ((z_ft, *gains[0]), (z_res, *gains[1])):
+        for z, (s_cov, k0, k1) in ((z_ft, gains[0]), (z_res, gains[1])):
             if z is None:
                 continue
-            innov = [z[0] - x0[0], z[1] - x0[1], z[2] - x0[2]]
-            if gate is not None and max(e * e for e in innov) / s_cov > gate:
+            e0, e1, e2 = z[0] - x0[0], z[1] - x0[1], z[2] - x0[2]
+            if gate is not None and max(e0 * e0, e1 * e1, e2 * e2) / s_cov > gate:
                 return None
-            x0 = [x0[a] + k0 * innov[a] for a in range(3)]
-            x1 = [x1[a] + k1 * innov[a] for a in range(3)]
-        if not (P_finite and all(map(math.isfinite, x0)) and all(map(math.isfinite, x1))):  # pragma: no cover
+            x0 = [x0[0] + k0 * e0, x0[1] + k0 * e1, x0[2] + k0 * e2]
+            x1 = [x1[0] + k1 * e0, x1[1] + k1 * e1, x1[2] + k1 * e2]
+        isfinite = math.isfinite
+        if not (P_finite and isfinite(x0[0]) and isfinite(x0[1]) and isfinite(x0[2])
+                and isfinite(x1[0]) and isfinite(x1[1]) and isfinite(x1[2])):  # pragma: no cover
             return None
         new_state = _new_kalman_state(
             _frozen_floats(x0), _frozen_floats(x1), P_stack, state.gated_in_row, n_nonfinite, state.n_gated
@@ -368,24 +374,21 @@ class KalmanForceEstimator:
         tol = 1e-12 + 1e-9 * max(abs(a0[0]), abs(a0[1]), abs(a0[2]), abs(a0[3]))
         result: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bytes, bool] | None = None
         if all(abs(P_all[i] - a0[i % 4]) <= tol for i in range(4, 12)):
+            # filterpy's predict and update of axis 0's covariance (the per-axis path's memoised calls)
             p = self.params
-            kf = self._kf
-            kf.x = self._x0  # the covariance part does not depend on x or z (filterpy rebinds, never writes x)
-            kf.P = np.frombuffer(P_bytes, dtype=np.float64, count=4).reshape(2, 2)
-            kf.predict(F=F, Q=Q)
+            P, p00 = self._predict_cov(P_bytes[:32], F, Q, nominal)
+            sym: tuple[bytes, bool] | None = None
             gains = [(math.nan, 0.0, 0.0), (math.nan, 0.0, 0.0)]
             for channel, (present, r) in enumerate(((has_ft, p.r_ft_N2), (has_res, p.r_residual_N2))):
                 if not present:
                     continue
-                s_cov = float(kf.P[0, 0]) + r
-                kf.update(0.0, R=self._R[r], H=kf.H)
-                k0, k1 = np.asarray(kf.K, dtype=float).reshape(2).tolist()
+                s_cov = p00 + r
+                k0, k1, P, p00, sym = self._update_cov(P, r)
                 gains[channel] = (s_cov, k0, k1)
-            P_axis = np.asarray(kf.P, dtype=float)
-            finite = bool(np.isfinite(P_axis).all())
-            P_axis = 0.5 * (P_axis + P_axis.T)
-            P_stack = _frozen(np.stack([P_axis, P_axis, P_axis]))
-            result = ((gains[0], gains[1]), P_stack, P_stack.tobytes(), finite)
+            P_sym, finite = sym if sym is not None else self._symmetrised(P)
+            P_stack_bytes = P_sym * 3
+            P_stack = np.frombuffer(P_stack_bytes, dtype=np.float64).reshape(3, 2, 2)  # read-only (bytes)
+            result = ((gains[0], gains[1]), P_stack, P_stack_bytes, finite)
         if key is not None:
             _memo_put(self._shared_memo, key, result)
         return result
@@ -417,7 +420,7 @@ class KalmanForceEstimator:
         kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2)
         # z = 0 (a float: filterpy deep-copies z); the gain and covariance do not depend on it
         kf.update(0.0, R=self._R[r], H=kf.H)
-        k0, k1 = kf.K.reshape(2).tolist()
+        (k0,), (k1,) = kf.K.tolist()
         out = kf.P.tobytes()
         result = (k0, k1, out, _COV.unpack(out)[0], self._symmetrised(out))
         _memo_put(self._update_memo, key, result)
@@ -526,7 +529,9 @@ def _frozen(a: NDArray[Any]) -> NDArray[Any]:
 
 
 def _frozen_floats(values: list[float]) -> Vec:
-    """A read-only float64 array of ``values``."""
+    """A read-only float64 array of ``values`` (3 of them: over their bytes, the cheapest way numpy has)."""
+    if len(values) == 3:
+        return np.frombuffer(_V3.pack(*values))  # type: ignore[no-any-return]
     a = np.array(values, dtype=float)
     a.flags.writeable = False
     return a
@@ -535,6 +540,7 @@ def _frozen_floats(values: list[float]) -> Vec:
 _new_kalman_state = fast_constructor(KalmanForceState)
 _new_lowpass_state = fast_constructor(LowPassForceState)
 _MISS = object()
+_V3 = struct.Struct("=3d")
 _COV = struct.Struct("=4d")  # one axis' 2 × 2 covariance, C order
 _STACK = struct.Struct("=12d")  # the (3, 2, 2) stack
 _NOT_GATED = ((0, 0, 0), (0, 0, 0))
