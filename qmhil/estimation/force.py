@@ -162,7 +162,7 @@ class KalmanForceEstimator:
         # filterpy's covariance results by the exact bits of their input covariance (see _shared_cov)
         self._shared_memo: dict[Any, Any] = {}
         self._predict_memo: dict[bytes, tuple[bytes, float]] = {}
-        self._update_memo: dict[tuple[bytes, float], tuple[float, float, bytes, float]] = {}
+        self._update_memo: dict[tuple[bytes, float], tuple[float, float, bytes, float, tuple[bytes, bool]]] = {}
         self._sym_memo: dict[bytes, tuple[bytes, bool]] = {}
         self._P0_bytes, self._P0_00 = self._P0.tobytes(), float(self._P0[0, 0])
         self._F_nominal_floats = self._F_nominal.tolist()
