@@ -23,6 +23,8 @@ import numpy as np
 from numba import njit, types
 from numpy.typing import NDArray
 
+from qmhil._nbmath import rot_to_quat_wxyz
+
 Arr = NDArray[np.float64]
 
 # controller state vector
@@ -440,23 +442,7 @@ def tick(x: Arr, yaw_d: float, q: Arr, v: Arr, M: Arr, h: Arr, g: Arr, com: Arr,
     m00, m01, m02 = b10, b20, b30
     m10, m11, m12 = b11, b21, b31
     m20, m21, m22 = b12, b22, b32
-    tr = m00 + m11 + m22
-    if tr > 0.0:
-        sq = 2.0 * math.sqrt(tr + 1.0)
-        qw, qx, qy, qz = 0.25 * sq, (m21 - m12) / sq, (m02 - m20) / sq, (m10 - m01) / sq
-    elif m00 > m11 and m00 > m22:
-        sq = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-        qw, qx, qy, qz = (m21 - m12) / sq, 0.25 * sq, (m01 + m10) / sq, (m02 + m20) / sq
-    elif m11 > m22:
-        sq = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-        qw, qx, qy, qz = (m02 - m20) / sq, (m01 + m10) / sq, 0.25 * sq, (m12 + m21) / sq
-    else:
-        sq = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-        qw, qx, qy, qz = (m10 - m01) / sq, (m02 + m20) / sq, (m12 + m21) / sq, 0.25 * sq
-    nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    qw, qx, qy, qz = qw / nq, qx / nq, qy / nq, qz / nq
-    if not qw >= 0.0:
-        qw, qx, qy, qz = -qw, -qx, -qy, -qz
+    qw, qx, qy, qz = rot_to_quat_wxyz(m00, m01, m02, m10, m11, m12, m20, m21, m22)
     thrust = _pymax(-(tau_L_d[0] * Rwb[0, 2] + tau_L_d[1] * Rwb[1, 2] + tau_L_d[2] * Rwb[2, 2]), 0.0)
     thrust = _pymin(thrust, prm[P_THRUST_MAX])
     xc = _clip(thrust / 4.0 / prm[P_ROTOR_MAX], 0.0, 1.0)

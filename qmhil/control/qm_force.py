@@ -25,9 +25,9 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from qmhil._fastnew import fast_constructor
 from qmhil.config import AgentGains, VehicleConfig
 from qmhil.control import _kernel as K
-from qmhil.control._fastnew import fast_constructor
 from qmhil.model.qm import BASE_JOINT, Decomposition, QMModel, build_qm_model, decompose
 from qmhil.model.rotors import RotorLayout, rotor_layout
 

@@ -45,7 +45,7 @@ from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import KalmanFilter
 from numpy.typing import ArrayLike, NDArray
 
-from qmhil.control._fastnew import fast_constructor
+from qmhil._fastnew import fast_constructor
 
 __all__ = [
     "ForceEstimate",

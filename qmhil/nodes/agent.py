@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from qmhil._fastnew import fast_constructor
 from qmhil.config import Scenario
-from qmhil.control._fastnew import fast_constructor
 from qmhil.control.qm_force import (
     ControllerOutput,
     ControllerState,

@@ -25,6 +25,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from qmhil._nbmath import rot_to_quat_wxyz
+
 __all__ = [
     "G_DT",
     "G_K_O",
@@ -508,23 +510,7 @@ def sense(x: Arr, z: Arr, lay: NDArray[np.int64], gravity: Arr, vi: NDArray[np.i
         m00, m01, m02 = oMi[jb, 0], oMi[jb, 3], oMi[jb, 6]
         m10, m11, m12 = oMi[jb, 1], oMi[jb, 4], oMi[jb, 7]
         m20, m21, m22 = oMi[jb, 2], oMi[jb, 5], oMi[jb, 8]
-        tr = m00 + m11 + m22
-        if tr > 0.0:
-            s = 2.0 * math.sqrt(tr + 1.0)
-            qw, qx, qy, qz = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
-        elif m00 > m11 and m00 > m22:
-            s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
-            qw, qx, qy, qz = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
-        elif m11 > m22:
-            s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
-            qw, qx, qy, qz = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
-        else:
-            s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
-            qw, qx, qy, qz = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-        nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        qw, qx, qy, qz = qw / nq, qx / nq, qy / nq, qz / nq
-        if not qw >= 0.0:
-            qw, qx, qy, qz = -qw, -qx, -qy, -qz
+        qw, qx, qy, qz = rot_to_quat_wxyz(m00, m01, m02, m10, m11, m12, m20, m21, m22)
         za = vi[iv, VI_QAT]
         if za >= 0:
             bx, by, bz = 0.5 * z[za], 0.5 * z[za + 1], 0.5 * z[za + 2]

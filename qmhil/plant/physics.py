@@ -19,16 +19,15 @@ next :meth:`Plant.step`/:meth:`Plant.sense` on that state reuses instead of gath
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from qmhil._fastnew import fast_constructor
 from qmhil.config import Scenario, VehicleConfig
 from qmhil.model.qm import BASE_JOINT, QMModel, build_qm_model
 from qmhil.model.rotors import RotorLayout, rotor_layout
@@ -116,30 +115,12 @@ class ObjectMocap:
     omega_W: Arr
 
 
-_T = TypeVar("_T")
-
-
-def _fast_constructor(cls: type[_T]) -> Callable[..., _T]:
-    """A positional constructor of the frozen dataclass ``cls`` taking every field, for the per-step outputs:
-    it fills the instance's ``__dict__`` directly instead of the dataclass ``__init__``'s per-field
-    ``object.__setattr__`` (a third of the cost). The result is the same object (fields, ==, repr, replace)."""
-    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
-    if hasattr(cls, "__post_init__") or hasattr(cls, "__slots__"):
-        raise TypeError(f"{cls.__name__}: __post_init__/__slots__ not supported")
-    body = "".join(f"    d[{name!r}] = {name}\n" for name in names)
-    src = f"def new({', '.join(names)}):\n    obj = object_new(cls)\n    d = obj.__dict__\n{body}    return obj\n"
-    namespace: dict[str, Any] = {"object_new": object.__new__, "cls": cls}
-    exec(src, namespace)  # noqa: S102 - generated from the dataclass's own field names, as dataclasses does
-    fn: Callable[..., _T] = namespace["new"]
-    return fn
-
-
-_new_vehicle_state = _fast_constructor(VehicleState)
-_new_object_state = _fast_constructor(ObjectState)
-_new_contact_state = _fast_constructor(ContactState)
-_new_plant_state = _fast_constructor(PlantState)
-_new_vehicle_sensors = _fast_constructor(VehicleSensors)
-_new_object_mocap = _fast_constructor(ObjectMocap)
+_new_vehicle_state = fast_constructor(VehicleState)
+_new_object_state = fast_constructor(ObjectState)
+_new_contact_state = fast_constructor(ContactState)
+_new_plant_state = fast_constructor(PlantState)
+_new_vehicle_sensors = fast_constructor(VehicleSensors)
+_new_object_mocap = fast_constructor(ObjectMocap)
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ _T = TypeVar("_T")
 def fast_constructor(cls: type[_T]) -> Callable[..., _T]:
     """A positional constructor of the frozen dataclass ``cls`` taking every field, for the per-tick outputs:
     it fills the instance's ``__dict__`` directly instead of the dataclass ``__init__``'s per-field
-    ``object.__setattr__``. The result is the same object (fields, ==, repr, replace). As the plant's
-    (qmhil/plant/physics.py)."""
+    ``object.__setattr__`` (a third of the cost). The result is the same object (fields, ==, repr, replace).
+    Used by the plant, the estimators, the controller and the agent."""
     names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
     if hasattr(cls, "__post_init__") or hasattr(cls, "__slots__"):
         raise TypeError(f"{cls.__name__}: __post_init__/__slots__ not supported")
