@@ -110,8 +110,10 @@ def _norm3(a0: float, a1: float, a2: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _det(A: Arr) -> float:
-    """Determinant by LU with partial pivoting (``A`` is overwritten); 1 for an empty matrix."""
+def _eliminate(A: Arr, b: Arr, det_only: bool) -> float:
+    """Forward Gaussian elimination of ``A`` (and, unless ``det_only``, of the right-hand side ``b``) with
+    partial pivoting, in place; the determinant of ``A``. With ``det_only`` an exact zero pivot stops it
+    (determinant 0); otherwise it carries on, as a solve by division would."""
     n = A.shape[0]
     det = 1.0
     for k in range(n):
@@ -126,43 +128,35 @@ def _det(A: Arr) -> float:
                 t = A[k, j]
                 A[k, j] = A[piv, j]
                 A[piv, j] = t
+            if not det_only:
+                t = b[k]
+                b[k] = b[piv]
+                b[piv] = t
             det = -det
         d = A[k, k]
-        if d == 0.0:
+        if det_only and d == 0.0:
             return 0.0
         det *= d
         for i in range(k + 1, n):
             lik = A[i, k] / d
             for j in range(k + 1, n):
                 A[i, j] -= lik * A[k, j]
+            if not det_only:
+                b[i] -= lik * b[k]
     return det
+
+
+@njit(cache=True, error_model="numpy")
+def _det(A: Arr) -> float:
+    """Determinant by LU with partial pivoting (``A`` is overwritten); 1 for an empty matrix."""
+    return _eliminate(A, np.empty(0), True)
 
 
 @njit(cache=True, error_model="numpy")
 def _solve(A: Arr, b: Arr) -> Arr:
     """A⁻¹ b by Gaussian elimination with partial pivoting (``A`` and ``b`` are overwritten)."""
     n = A.shape[0]
-    for k in range(n):
-        piv = k
-        amax = abs(A[k, k])
-        for i in range(k + 1, n):
-            if abs(A[i, k]) > amax:
-                amax = abs(A[i, k])
-                piv = i
-        if piv != k:
-            for j in range(n):
-                t = A[k, j]
-                A[k, j] = A[piv, j]
-                A[piv, j] = t
-            t = b[k]
-            b[k] = b[piv]
-            b[piv] = t
-        d = A[k, k]
-        for i in range(k + 1, n):
-            lik = A[i, k] / d
-            for j in range(k + 1, n):
-                A[i, j] -= lik * A[k, j]
-            b[i] -= lik * b[k]
+    _eliminate(A, b, False)
     xs = np.empty(n)
     for i in range(n - 1, -1, -1):
         acc = b[i]

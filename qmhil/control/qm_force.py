@@ -22,13 +22,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from qmhil._fastnew import fast_constructor
 from qmhil.config import AgentGains, VehicleConfig
 from qmhil.control import _kernel as K
-from qmhil.model.qm import BASE_JOINT, Decomposition, QMModel, build_qm_model, decompose
+from qmhil.model.qm import Decomposition, QMModel, build_qm_model, decompose, model_terms
 from qmhil.model.rotors import RotorLayout, rotor_layout
 
 __all__ = [
@@ -41,7 +40,6 @@ __all__ = [
 ]
 
 Arr = NDArray[np.float64]
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 @dataclass(frozen=True)
@@ -202,12 +200,10 @@ class QMForceController:
         q, v = self.generalized_state(tm)
         return decompose(self.qm, q, v)
 
-    def step(self, st: ControllerState, tm: Telemetry, sp: ForceSetpoint, f_hat_W: Arr, fdot_hat_W: Arr,
-             d: Decomposition | None = None) -> tuple[ControllerState, ControllerOutput]:
-        """One agent tick. ``f_hat_W`` / ``fdot_hat_W``: the force estimator's output (world frame).
-
-        ``d`` is accepted for compatibility and not used: the tick evaluates Pinocchio's model at ``tm``
-        itself (``d`` was always ``decompose(tm)``)."""
+    def step(self, st: ControllerState, tm: Telemetry, sp: ForceSetpoint, f_hat_W: Arr, fdot_hat_W: Arr
+             ) -> tuple[ControllerState, ControllerOutput]:
+        """One agent tick. ``f_hat_W`` / ``fdot_hat_W``: the force estimator's output (world frame); the tick
+        evaluates Pinocchio's model at ``tm`` itself."""
         x = self.input_vector(tm, sp)
         self.kinematics(x)
         f = np.asarray(f_hat_W, dtype=float).reshape(3).tolist()
@@ -217,29 +213,13 @@ class QMForceController:
 
     def kinematics(self, x: Arr) -> None:
         """Pinocchio's kinematics and dynamics at the telemetry part of ``x`` (see :meth:`input_vector`),
-        into the model's data (read by :meth:`tick` and :meth:`ee_rotation`). Pinocchio's calls are those
-        of :func:`qmhil.model.qm.decompose`, in its order."""
+        into the model's data (read by :meth:`tick` and :meth:`ee_rotation`): :func:`qmhil.model.qm.model_terms`,
+        as :func:`qmhil.model.qm.decompose` evaluates them."""
         K.generalized_state(x, self.n_arm, self._q, self._v)
-        qm = self.qm
-        model, data = qm.model, qm.data
-        q, v, zero = self._q, self._v, self._zero_v
-        pin.forwardKinematics(model, data, q, v, zero)
-        pin.updateFramePlacements(model, data)
-        pin.computeJointJacobians(model, data, q)
-        self._M = pin.crba(model, data, q)
-        self._h = pin.rnea(model, data, q, v, zero)  # Coriolis + gravity
-        self._g = pin.computeGeneralizedGravity(model, data, q)
-        pin.centerOfMass(model, data, q, v, zero)
-        self._com = np.array(data.com[0])
-        self._vcom = np.array(data.vcom[0])
-        self._acom = np.array(data.acom[0])
-        self._Jcom = pin.jacobianCenterOfMass(model, data, q, False)
-        self._Je = pin.getFrameJacobian(model, data, qm.ee_frame, _LWA)
-        self._ae = np.array(pin.getFrameClassicalAcceleration(model, data, qm.ee_frame, _LWA).linear)
-        oMf = data.oMf[qm.ee_frame]
-        self._pe = np.array(oMf.translation)
-        self.R_ee = np.array(oMf.rotation)
-        self._Rwb = np.array(data.oMi[BASE_JOINT].rotation, order="C")
+        t = model_terms(self.qm, self._q, self._v, self._zero_v)
+        self._M, self._h, self._g = t.M_upper, t.h, t.g
+        self._com, self._vcom, self._acom, self._Jcom = t.com, t.vcom, t.acom, t.J_com
+        self._Je, self._ae, self._pe, self.R_ee, self._Rwb = t.J_e, t.a_e, t.p_e, t.R_ee, t.R_WB
 
     def tick(self, st: ControllerState, x: Arr, yaw_d: float, f_hat: list[float], fdot_hat: list[float]
              ) -> tuple[ControllerState, ControllerOutput, bool]:

@@ -11,6 +11,7 @@ the decomposition is the change of variables (p, r) → (p_L, r) with T = [[I, J
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -23,6 +24,8 @@ __all__ = [
     "Decomposition",
     "build_qm_model",
     "decompose",
+    "ModelTerms",
+    "model_terms",
     "coriolis_matrix_E",
     "ee_position",
     "inertia_decomposed",
@@ -31,6 +34,7 @@ __all__ = [
 Arr = NDArray[np.float64]
 
 BASE_JOINT = 2  # joint index of the base body (after universe=0, translation=1)
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 @dataclass(frozen=True)
@@ -129,25 +133,56 @@ def ee_position(qm: QMModel, q: Arr) -> Arr:
     return np.array(qm.data.oMf[qm.ee_frame].translation)
 
 
-def decompose(qm: QMModel, q: Arr, v: Arr) -> Decomposition:
-    """Centroid / internal decomposition (3)-(5) of the model at (q, v)."""
+class ModelTerms(NamedTuple):
+    """What Pinocchio gives at (q, v) for the decomposition (and the agent's compiled tick)."""
+
+    M_upper: Arr  # CRBA: the upper triangle of M(q) filled
+    h: Arr  # Coriolis + gravity, rnea(q, v, 0)
+    g: Arr  # generalized gravity
+    com: Arr  # p_L
+    vcom: Arr  # ṗ_L
+    acom: Arr  # J̇_com v (the centroid's acceleration at zero joint acceleration)
+    J_com: Arr
+    J_e: Arr  # 6 × nv end-effector frame Jacobian, LOCAL_WORLD_ALIGNED
+    a_e: Arr  # end-effector classical acceleration at zero joint acceleration (linear part)
+    p_e: Arr
+    R_ee: Arr
+    R_WB: Arr  # base rotation, C-contiguous
+
+
+def model_terms(qm: QMModel, q: Arr, v: Arr, zero: Arr | None = None) -> ModelTerms:
+    """Pinocchio's kinematics and dynamics at (q, v), into ``qm.data`` and returned (copies where Pinocchio
+    would overwrite them). ``zero``: a zero vector of length nv (allocated if not given)."""
     model, data = qm.model, qm.data
-    nv = model.nv
-    zero = np.zeros(nv)
+    if zero is None:
+        zero = np.zeros(model.nv)
     pin.forwardKinematics(model, data, q, v, zero)
     pin.updateFramePlacements(model, data)
     pin.computeJointJacobians(model, data, q)
-    M = _symmetric_from_upper(pin.crba(model, data, q))
-    h = pin.rnea(model, data, q, v, zero)  # Coriolis + gravity
+    M = pin.crba(model, data, q)
+    h = pin.rnea(model, data, q, v, zero)
     g = pin.computeGeneralizedGravity(model, data, q)
     pin.centerOfMass(model, data, q, v, zero)
-    p_L = np.array(data.com[0])
-    v_L = np.array(data.vcom[0])
-    Jdot_com_v = np.array(data.acom[0])
+    com, vcom, acom = np.array(data.com[0]), np.array(data.vcom[0]), np.array(data.acom[0])
     J_com = pin.jacobianCenterOfMass(model, data, q, False)
-    J_e = pin.getFrameJacobian(model, data, qm.ee_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
-    a_e0 = pin.getFrameClassicalAcceleration(model, data, qm.ee_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-    p_e = np.array(data.oMf[qm.ee_frame].translation)
+    J_e = pin.getFrameJacobian(model, data, qm.ee_frame, _LWA)
+    a_e = np.array(pin.getFrameClassicalAcceleration(model, data, qm.ee_frame, _LWA).linear)
+    oMf = data.oMf[qm.ee_frame]
+    return ModelTerms(M, h, g, com, vcom, acom, J_com, J_e, a_e, np.array(oMf.translation), np.array(oMf.rotation),
+                      np.array(data.oMi[BASE_JOINT].rotation, order="C"))
+
+
+def decompose(qm: QMModel, q: Arr, v: Arr) -> Decomposition:
+    """Centroid / internal decomposition (3)-(5) of the model at (q, v)."""
+    model = qm.model
+    nv = model.nv
+    t = model_terms(qm, q, v)
+    M = _symmetric_from_upper(t.M_upper)
+    h, g = t.h, t.g
+    p_L, v_L, Jdot_com_v = t.com, t.vcom, t.acom
+    J_com = t.J_com
+    J_e = t.J_e[:3]
+    p_e = t.p_e
     v_e = J_e @ v
     J_com_r_pin = J_com[:, 3:]
     T_inv = _eye(nv)
@@ -160,7 +195,7 @@ def decompose(qm: QMModel, q: Arr, v: Arr) -> Decomposition:
     C_E_rdot = P @ h_t[3:]
     B = P @ (J_e[:, 3:] - J_com_r_pin).T
     B = B.T
-    Bdot_rdot = np.array(a_e0.linear) - Jdot_com_v
+    Bdot_rdot = t.a_e - Jdot_com_v
     B_theta = B[:, 3:]
     sigma = float(np.sqrt(max(np.linalg.det(B_theta.T @ B_theta), 0.0)))
     m_L = float(M[0, 0])
@@ -179,7 +214,7 @@ def decompose(qm: QMModel, q: Arr, v: Arr) -> Decomposition:
         C_E_rdot=C_E_rdot,
         g_L=-m_L * np.asarray(model.gravity.linear),
         sigma=sigma,
-        R_WB=np.array(data.oMi[BASE_JOINT].rotation),
+        R_WB=t.R_WB,
     )
 
 
