@@ -182,12 +182,17 @@ class MavCodec:
 
     def encode(self, msg: mavlink.MAVLink_message, now_ns: int) -> bytes:
         """Serialise one message (signed if configured) and advance the sequence number."""
-        if self._signing is not None and self._signing.sign_outgoing:
-            ts = self._signing.timestamp_offset_10us + now_ns // 10_000
-            self.mav.signing.timestamp = max(int(self.mav.signing.timestamp), ts)
+        self._advance_signing_clock(now_ns)
         buf = bytes(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
+
+    def _advance_signing_clock(self, now_ns: int) -> None:
+        """The outgoing signing timestamp: the injected clock's, never going backwards (if signing)."""
+        cfg = self._signing
+        if cfg is not None and cfg.sign_outgoing:
+            signing = self.mav.signing
+            signing.timestamp = max(int(signing.timestamp), cfg.timestamp_offset_10us + now_ns // 10_000)
 
     def pack(self, msgid: int, now_ns: int, *fields: Any) -> bytes:
         """``encode(mav.<name>_encode(*fields), now_ns)`` without the pymavlink object (same bytes)."""
@@ -198,9 +203,7 @@ class MavCodec:
         payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2: trailing zeros dropped, ≥ 1 byte kept
         mav = self.mav
         signing = mav.signing
-        cfg = self._signing
-        if cfg is not None and cfg.sign_outgoing:
-            signing.timestamp = max(int(signing.timestamp), cfg.timestamp_offset_10us + now_ns // 10_000)
+        self._advance_signing_clock(now_ns)
         sign = signing.sign_outgoing
         body = _HEADER_V2.pack(_V2, len(payload), _SIGNED if sign else 0, 0, mav.seq, mav.srcSystem,
                                mav.srcComponent, msgid & 0xFFFF, msgid >> 16) + payload

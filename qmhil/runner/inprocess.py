@@ -11,7 +11,7 @@ The nodes are the SITL team's, on the same wires, in memory instead of sockets:
   (ATTITUDE_QUATERNION, LOCAL_POSITION_NED, with the same freshness rule as the SITL agent); its F/T sensor and
   arm encoders are companion-computer devices read from the plant's sensors (SITL serves the same on Zenoh);
 * plant ↔ autopilot i: PX4's simulator protocol as bytes — HIL_STATE_QUATERNION + HIL_SENSOR of the plant's
-  vehicle sensors (:func:`qmhil.sitl.hil.hil_messages`, the SITL plant's encoder, with the wire's quantisation)
+  vehicle sensors (:func:`qmhil.sitl.hil.hil_frames`, the SITL plant's encoder, with the wire's quantisation)
   in, one HIL_ACTUATOR_CONTROLS of the same ``time_usec`` out, lockstep at ``rates.autopilot_hz``; its motor
   commands drive the plant's rotors;
 * supervisor → agents: the :class:`~qmhil.nodes.supervisor.VehicleCommand` objects directly (no bus).
