@@ -177,7 +177,7 @@ class QMForceController:
         return x
 
     def ee_rotation(self) -> Arr:
-        """World rotation of the end-effector frame at the last :func:`decompose` call."""
+        """World rotation of the end-effector frame at the last :meth:`kinematics` call."""
         return np.array(self.qm.data.oMf[self.qm.ee_frame].rotation)
 
     def init_state(self, tm: Telemetry, f_e_d_W: Arr | None = None) -> ControllerState:

@@ -72,14 +72,9 @@ class AgentLogic:
 
     def step(self, st: AgentState, tm: Telemetry, ft_S: Arr, cmd: VehicleCommand) -> tuple[AgentState, AgentOutput]:
         c = self.controller
-        x = np.concatenate((tm.q_WB, tm.omega_B, tm.p_WB, tm.v_WB, tm.theta, tm.theta_dot, cmd.f_e_d_W, cmd.p_o_W,
-                            cmd.v_o_W, cmd.a_o_W, cmd.n_W, cmd.p_ref_W, cmd.v_ref_W))
+        x = c.input_vector(tm, cmd)
         if not (bool(np.isfinite(x).all()) and math.isfinite(cmd.yaw_d_rad)):
             return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
-        if x.dtype != np.float64:
-            x = x.astype(np.float64)
-        if x.shape != (c.x_size,):
-            raise ValueError(f"telemetry and command of {x.size} values, expected {c.x_size}")
         c.kinematics(x)
         # the F/T reading in the world frame (the end-effector's rotation at this state)
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = c.R_ee.tolist()
