@@ -10,6 +10,7 @@ Layout (``<team>`` is the scenario's ``team.name``; ``<i>`` the 0-based vehicle 
     qmhil/<team>/vehicle/<i>/ft          F/T sensor (plant) → agent i
     qmhil/<team>/vehicle/<i>/arm/state   arm encoders (plant) → agent i
     qmhil/<team>/vehicle/<i>/arm/command agent i → arm drives (plant)
+    qmhil/<team>/vehicle/<i>/mavlink     agent i → recorder (its MAVLink link's frames, a batch per tick)
     qmhil/<team>/supervisor/allocation   supervisor → recorder
     qmhil/<team>/plant/truth             plant → recorder (SITL ground truth)
     qmhil/<team>/alive/<role>/<i>        liveliness tokens (role: supervisor, agent, plant, recorder, router)

@@ -54,7 +54,10 @@ class AgentParams:
     telemetry_hz: tuple[tuple[int, float], ...] = AGENT_TELEMETRY_HZ
     """SET_MESSAGE_INTERVAL requests (Hz, 0 = off): what the control law uses, nothing it does not."""
     publish_mavlink: bool = True
-    """Publish every MAVLink message of the link, decoded, on ``vehicle/I/mavlink/<tx|rx>/<NAME>`` (recorder)."""
+    """Publish the link's MAVLink frames on ``vehicle/I/mavlink``, one batch per tick (the recorder decodes them
+    onto ``vehicle/I/mavlink/<tx|rx>/<NAME>``)."""
+    mavlink_idle_flush_s: float = 0.05
+    """Between ticks (waiting for the plant clock), frames wait at most this long (wall) for the next batch."""
     same_instant_wait_s: float = 0.02
     """Wall time a tick waits for the inputs of its own instant: the F/T sample stamped with the arm state's
     time and, at a supervisor instant, the supervisor's setpoint of that instant (they travel other routes
@@ -89,7 +92,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
         with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus, chosen_link as link:
             k = bus.keys
             if mav_tap is not None:
-                mav_tap.put = zenoh_put(bus.session)  # the link's MAVLink traffic, decoded, for the recorder
+                mav_tap.put = zenoh_put(bus.session)  # the link's MAVLink frames, per tick, for the recorder
             sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=timer.on_setpoint)
             ft_in = bus.latest(k.ft(vehicle), bm.FtSample)
             arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify())
@@ -125,6 +128,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                     counters["udp_in"] += 1
                     timer.on_datagram(d)
                     link.receive(d, now)
+                if mav_tap is not None:
+                    mav_tap.flush(now, older_than_s=p.mavlink_idle_flush_s)
                 arm_latest = arm_in.peek()
                 if arm_latest is None:
                     continue
@@ -211,6 +216,10 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                 if meter.ticks % p.status_every == 0:
                     status_out.put(_status(vehicle, now, control, f_d, link, tel, out, state, counters, meter,
                                            timer.take()))
+                if mav_tap is not None:
+                    mav_tap.flush(now)
+            if mav_tap is not None:
+                mav_tap.flush(now)
     finally:
         udp.close()
         wake.close()
@@ -218,6 +227,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
         "loop": meter.as_dict(), "link_state": link.state.value, "link_error": link.last_error,
         "setpoints_sent": link.setpoints_sent, "setpoints_refused": link.setpoints_refused,
         **link_stats(link), **counters,
+        **({"mavlink_frames": mav_tap.sent, "mavlink_batches": mav_tap.batches} if mav_tap is not None else {}),
     })  # fmt: skip
     return 0
 

@@ -10,9 +10,11 @@ metadata of :func:`qmhil.recording.recording_metadata`. Messages that fail valid
 ``/qmhil/<team>/_invalid`` (key, error, the first bytes of the payload); liveliness changes on
 ``/qmhil/<team>/_alive``.
 
-MAVLink: each agent publishes every message of its autopilot link, decoded, on
-``vehicle/<i>/mavlink/<tx|rx>/<NAME>``; those are recorded unchanged too, each channel with the message's
-schema ``mavlink.<NAME>`` (:mod:`qmhil.recording.mavlink`; checked for a JSON object with an integer ``t_ns``).
+MAVLink: each agent publishes the frames of its autopilot link, a batch per tick, on ``vehicle/<i>/mavlink``
+(:class:`~qmhil.recording.mavlink.MavlinkFrames`); the recorder decodes each frame onto
+``vehicle/<i>/mavlink/<tx|rx>/<NAME>``, each channel with the message's schema ``mavlink.<NAME>``
+(:mod:`qmhil.recording.mavlink`), publish time the link's time of the frame. A batch that does not decode, or a
+frame that is not a message of the dialect, goes to ``_invalid``.
 
 Autopilot parameters: each agent reads its autopilot's parameters back over MAVLink at start and publishes
 them on ``vehicle/<i>/params`` (recorded like any message); when the recording ends, the newest set of each
@@ -37,7 +39,6 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-import msgspec
 import numpy as np
 
 from qmhil import __version__
@@ -49,8 +50,9 @@ from qmhil.procs.common import bus_config, emit_stats, log, stop_on_signals
 from qmhil.recording import McapRecorder, TopicSpec
 from qmhil.recording import recording_metadata as run_metadata
 from qmhil.recording.foxglove import TeamScene
-from qmhil.recording.mavlink import DIRECTIONS, mavlink_spec, parse_mavlink_topic
+from qmhil.recording.mavlink import DIRECTIONS, decode_frames, frame_fields, mavlink_spec, mavlink_topic
 from qmhil.recording.topics import SCENE_HZ
+from qmhil.recording.writer import encode
 
 __all__ = ["main", "readback_metadata", "recording_metadata"]
 
@@ -120,7 +122,6 @@ class _State:
         self.params: dict[int, AutopilotParams] = {}
         self.scene: TeamScene | None = None
         self.next_scene_ns = 0
-        self.mavlink_routes: dict[str, tuple[tuple[int, str, str], TopicSpec] | None] = {}
 
 
 def _write_scene(msg: PlantTruth, rx_ns: int, rec: McapRecorder, st: _State) -> None:
@@ -170,7 +171,7 @@ def _type_of(keys: TeamKeys, key: str) -> type[BusMessage] | None:
 
 def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
            st: _State) -> None:
-    if "/mavlink/" in key:
+    if key.endswith("/mavlink"):
         _write_mavlink(key, data, rx_ns, rec, keys, counts, st)
         return
     cls = _type_of(keys, key)
@@ -179,10 +180,7 @@ def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
             raise MessageError(f"no schema for key {key}")
         msg = decode(data, cls)  # validated; recorded as received
     except MessageError as e:
-        counts["invalid"] += 1
-        rec.write(f"{keys.prefix}/_invalid", st.last_t, {"key": key, "error": str(e)[:500],
-                                                         "payload": data[:500].decode("utf-8", "replace")},
-                  log_time_ns=rx_ns)
+        _invalid(key, str(e), data, rx_ns, rec, keys, counts, st)
         return
     if key not in st.registered:
         rec.register(key, TopicSpec(f"qmhil.bus.{cls.__name__}", schema(cls), stamp=False,
@@ -197,49 +195,40 @@ def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
     st.last_t = max(st.last_t, msg.t_ns)
 
 
-class _Stamp(msgspec.Struct):
-    """The one field the recorder reads from a MAVLink tap's payload (the rest is recorded as received)."""
-
-    t_ns: int
-
-
-_STAMP = msgspec.json.Decoder(_Stamp)
-_MAX_ROUTES = 4096
-
-
-def _mavlink_route(key: str, keys: TeamKeys) -> tuple[tuple[int, str, str], TopicSpec] | None:
-    """(vehicle, direction, message name) and the schema of a MAVLink tap key, or ``None``."""
-    parsed = parse_mavlink_topic(key) if key.startswith(keys.prefix + "/") else None
-    spec = mavlink_spec(parsed[2], stamp=False) if parsed is not None else None
-    if parsed is None or spec is None:
-        return None
-    return parsed, spec
-
-
 def _write_mavlink(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
                    st: _State) -> None:
-    routes = st.mavlink_routes
-    if key in routes:
-        route = routes[key]
-    else:
-        route = _mavlink_route(key, keys)
-        if len(routes) < _MAX_ROUTES:  # a flood of made-up keys cannot grow the cache without bound
-            routes[key] = route
+    """One :class:`~qmhil.recording.mavlink.MavlinkFrames` batch: each frame on its own channel, decoded."""
+    info = keys.parse(key)
     try:
-        if route is None:
-            raise MessageError(f"no schema for key {key}")
-        t_ns = _STAMP.decode(data).t_ns  # not JSON, not an object, no integer t_ns: ValueError
-    except (ValueError, MessageError) as e:
-        counts["invalid"] += 1
-        rec.write(f"{keys.prefix}/_invalid", st.last_t, {"key": key, "error": str(e)[:500],
-                                                         "payload": data[:500].decode("utf-8", "replace")},
-                  log_time_ns=rx_ns)
+        if info is None or info.vehicle is None or info.kind != "vehicle/mavlink":
+            raise ValueError(f"no schema for key {key}")
+        batch = decode_frames(data)
+        if batch.vehicle != info.vehicle:
+            raise ValueError(f"MavlinkFrames of vehicle {batch.vehicle} on {key}")
+    except ValueError as e:
+        _invalid(key, str(e), data, rx_ns, rec, keys, counts, st)
         return
-    if key not in st.registered:
-        (vehicle, direction, _name), spec = route
-        rec.register(key, TopicSpec(spec.schema_name, spec.schema, stamp=False,
-                                    metadata={"key": key, "vehicle": str(vehicle), "direction": DIRECTIONS[direction]}))
-        st.registered.add(key)
-    rec.write_raw(key, data, t_ns, rx_ns)
-    counts["messages"] += 1
-    counts["mavlink"] = counts.get("mavlink", 0) + 1
+    for direction, t_link_ns, frame in batch.frames:
+        try:
+            name, fields = frame_fields(frame, t_link_ns)
+        except ValueError as e:
+            _invalid(key, f"{direction} frame at t_link_ns={t_link_ns}: {e}", frame, rx_ns, rec, keys, counts, st)
+            continue
+        topic = f"{keys.prefix}/{mavlink_topic(batch.vehicle, direction, name)}"
+        if topic not in st.registered:
+            spec = mavlink_spec(name, stamp=False)
+            assert spec is not None  # frame_fields knows only the dialect's messages
+            rec.register(topic, TopicSpec(spec.schema_name, spec.schema, stamp=False, metadata={
+                "key": key, "vehicle": str(batch.vehicle), "direction": DIRECTIONS[direction]}))
+            st.registered.add(topic)
+        rec.write_raw(topic, encode({"t_ns": t_link_ns, **fields}), t_link_ns, rx_ns)
+        counts["messages"] += 1
+        counts["mavlink"] = counts.get("mavlink", 0) + 1
+
+
+def _invalid(key: str, error: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
+             counts: dict[str, int], st: _State) -> None:
+    counts["invalid"] += 1
+    rec.write(f"{keys.prefix}/_invalid", st.last_t, {"key": key, "error": error[:500],
+                                                     "payload": data[:500].decode("utf-8", "replace")},
+              log_time_ns=rx_ns)

@@ -15,25 +15,32 @@ definition of the message. Payload::
 
 The values come from the frame's payload bytes (the same unpacking pymavlink's decoder does), so a sent
 message is recorded as the receiver decodes it, not as the Python floats it was built from.
-:class:`MavlinkBusTap` is an :class:`~qmhil.link.AgentLink` tap that publishes each message on the bus
-(the SITL agent process), where the recorder stores it unchanged on its channel.
+
+SITL: :class:`MavlinkBusTap` is an :class:`~qmhil.link.AgentLink` tap in the agent process. It keeps each
+message's frame as it was on the wire and publishes the frames of one agent tick as one bus message,
+:class:`MavlinkFrames` on ``vehicle/<i>/mavlink`` (one Zenoh message per tick instead of one per MAVLink
+message: per-message bus costs were a fifth of a 6-vehicle team's CPU). The recorder decodes each frame with
+:func:`frame_fields` onto the channel above, so the recording is the same as if every message had been
+published on its own.
 """
 
 from __future__ import annotations
 
 import functools
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import msgspec
 from pymavlink.dialects.v20 import common as _dialect
 
 from qmhil.recording.jsonschema import INT, NUM, STR, obj
-from qmhil.recording.writer import TopicSpec, encode
+from qmhil.recording.writer import TopicSpec
 
-__all__ = ["DIRECTIONS", "MavlinkBusTap", "mavlink_fields", "mavlink_spec", "mavlink_topic", "parse_mavlink_topic",
-           "zenoh_put"]
+__all__ = ["DIRECTIONS", "FRAMES_VERSION", "MavlinkBusTap", "MavlinkFrames", "decode_frames", "frame_fields",
+           "mavlink_fields", "mavlink_spec", "mavlink_topic", "parse_mavlink_topic", "zenoh_put"]
 
 DIRECTIONS = {"tx": "agent → autopilot", "rx": "autopilot → agent"}
 _HEADER = ("t_link_ns", "mav_seq", "mav_sysid", "mav_compid")
@@ -53,6 +60,7 @@ class _Field:
 
 @dataclass(frozen=True)
 class _Plan:
+    name: str
     unpacker: struct.Struct
     fields: tuple[_Field, ...]
 
@@ -106,16 +114,34 @@ def mavlink_spec(name: str, *, stamp: bool = True) -> TopicSpec | None:
 
 def mavlink_fields(msg: Any, t_link_ns: int) -> dict[str, Any]:
     """The recorded payload (without ``t_ns``) of a packed or decoded pymavlink message."""
-    plan = _plan(msg.msgname)
-    buf = msg.get_msgbuf()
-    if buf[0] == 0xFD:
-        payload = bytes(buf[10 : 10 + buf[1]])
+    return frame_fields(msg.get_msgbuf(), t_link_ns)[1]
+
+
+def frame_fields(frame: bytes | bytearray, t_link_ns: int) -> tuple[str, dict[str, Any]]:
+    """(message name, recorded payload without ``t_ns``) of one MAVLink 1 or 2 frame as it was on the wire.
+
+    The header gives seq, system and component; the payload is unpacked as pymavlink's decoder does (MAVLink 2's
+    trailing zeros restored). No CRC check: the frames come from the link, which checked the received ones.
+    ``ValueError`` for bytes that are not a whole frame of a message of the dialect."""
+    n = len(frame)
+    if n >= 12 and frame[0] == 0xFD:
+        length, seq, sysid, compid = frame[1], frame[4], frame[5], frame[6]
+        msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+        start = 10
+    elif n >= 8 and frame[0] == 0xFE:
+        length, seq, sysid, compid, msgid = frame[1], frame[2], frame[3], frame[4], frame[5]
+        start = 6
     else:
-        payload = bytes(buf[6 : 6 + buf[1]])
+        raise ValueError(f"not a MAVLink frame ({n} bytes, magic {frame[0] if n else None!r})")
+    if start + length + 2 > n:
+        raise ValueError(f"truncated MAVLink frame: {n} bytes, payload length {length}")
+    plan = _plan_of_id(msgid)
+    if plan is None:
+        raise ValueError(f"MAVLink message id {msgid} is not in the dialect")
     size = plan.unpacker.size
-    values = plan.unpacker.unpack(payload.ljust(size, b"\0")[:size])
-    out: dict[str, Any] = {"t_link_ns": int(t_link_ns), "mav_seq": msg.get_seq(), "mav_sysid": msg.get_srcSystem(),
-                           "mav_compid": msg.get_srcComponent()}
+    payload = bytes(frame[start : start + min(length, size)])
+    values = plan.unpacker.unpack(payload + b"\0" * (size - len(payload)))
+    out: dict[str, Any] = {"t_link_ns": int(t_link_ns), "mav_seq": seq, "mav_sysid": sysid, "mav_compid": compid}
     for f in plan.fields:
         if f.kind == "scalar":
             out[f.name] = values[f.start]
@@ -123,43 +149,97 @@ def mavlink_fields(msg: Any, t_link_ns: int) -> dict[str, Any]:
             out[f.name] = values[f.start].split(b"\0", 1)[0].decode("utf-8", "replace")
         else:
             out[f.name] = list(values[f.start : f.start + f.length])
-    return out
+    return plan.name, out
+
+
+FRAMES_VERSION = 1
+
+
+class MavlinkFrames(msgspec.Struct, forbid_unknown_fields=True):
+    """Bus message ``vehicle/<i>/mavlink``: the MAVLink frames of agent ``vehicle``'s link since its last one.
+
+    JSON on the wire: ``frames`` is a list of ``[direction, t_link_ns, frame]`` with ``direction`` ``"tx"`` or
+    ``"rx"``, ``t_link_ns`` the link's time when the frame was sent or received (the SITL agent's shared clock)
+    and ``frame`` the frame's bytes, base64 (msgspec's JSON encoding of bytes)."""
+
+    v: int
+    t_ns: int
+    seq: int
+    vehicle: int
+    frames: list[tuple[str, int, bytes]]
+
+
+_FRAMES_ENCODER = msgspec.json.Encoder()
+_FRAMES_DECODER = msgspec.json.Decoder(MavlinkFrames)
+
+
+def decode_frames(data: bytes) -> MavlinkFrames:
+    """A :class:`MavlinkFrames` from its bus bytes; ``ValueError`` naming what is wrong (not JSON, a missing or
+    mistyped field, another version, an unknown direction)."""
+    try:
+        msg = _FRAMES_DECODER.decode(data)
+    except msgspec.DecodeError as e:  # ValidationError included
+        raise ValueError(f"not a MavlinkFrames message: {e}") from None
+    if msg.v != FRAMES_VERSION:
+        raise ValueError(f"MavlinkFrames version {msg.v}, expected {FRAMES_VERSION}")
+    for d, _t, _f in msg.frames:
+        if d not in DIRECTIONS:
+            raise ValueError(f"MavlinkFrames: direction {d!r}, expected one of {', '.join(DIRECTIONS)}")
+    return msg
 
 
 class MavlinkBusTap:
-    """``AgentLink`` tap publishing each message as ``put(key, json_bytes)`` on ``<prefix>/vehicle/<i>/mavlink/…``,
-    stamped ``t_ns`` = the link's time (the SITL agent's shared clock).
+    """``AgentLink`` tap that keeps each message's frame and publishes them in batches as :class:`MavlinkFrames`
+    with ``put(key, json_bytes)`` on ``<prefix>/vehicle/<i>/mavlink``.
 
-    ``put`` may be set later (once the bus is open); until then messages are counted in ``dropped``.
-    """
+    The owner calls :meth:`flush` once per tick (and with ``older_than_s`` when idle, so a quiet link's frames
+    still leave). ``put`` may be set later (once the bus is open); until then messages are counted in
+    ``dropped``. More than ``max_pending`` frames waiting are flushed at once."""
 
-    def __init__(self, put: Callable[[str, bytes], None] | None, prefix: str, vehicle: int) -> None:
+    def __init__(self, put: Callable[[str, bytes], None] | None, prefix: str, vehicle: int, *,
+                 max_pending: int = 64) -> None:
         self.put = put
-        self._prefix = prefix.rstrip("/")
-        self._vehicle = vehicle
-        self._keys: dict[tuple[str, int], str] = {}
+        self.key = f"{prefix.rstrip('/')}/vehicle/{int(vehicle)}/mavlink"
+        self._vehicle = int(vehicle)
+        self._max_pending = max_pending
+        self._pending: list[tuple[str, int, bytes]] = []
+        self._oldest_mono = 0.0
+        self.seq = 0
         self.sent = 0
+        """Frames published."""
+        self.batches = 0
         self.dropped = 0
 
     def __call__(self, direction: str, msg: Any, now_ns: int) -> None:
-        put = self.put
-        if put is None:
+        if self.put is None:
             self.dropped += 1
             return
-        mid = msg.get_msgId()
-        key = self._keys.get((direction, mid))
-        if key is None:
-            key = f"{self._prefix}/{mavlink_topic(self._vehicle, direction, msg.get_type())}"
-            self._keys[(direction, mid)] = key
-        put(key, encode({"t_ns": int(now_ns), **mavlink_fields(msg, now_ns)}))
-        self.sent += 1
+        if not self._pending:
+            self._oldest_mono = time.monotonic()
+        self._pending.append((direction, int(now_ns), bytes(msg.get_msgbuf())))
+        if len(self._pending) >= self._max_pending:
+            self.flush(int(now_ns))
+
+    def flush(self, t_ns: int, older_than_s: float = 0.0) -> None:
+        """Publish the waiting frames as one message stamped ``t_ns`` (if any wait, and, with ``older_than_s``,
+        only once the oldest has waited that long, wall clock)."""
+        put = self.put
+        if not self._pending or put is None:
+            return
+        if older_than_s > 0 and time.monotonic() - self._oldest_mono < older_than_s:
+            return
+        frames, self._pending = self._pending, []
+        put(self.key, _FRAMES_ENCODER.encode(MavlinkFrames(FRAMES_VERSION, int(t_ns), self.seq, self._vehicle, frames)))
+        self.seq += 1
+        self.batches += 1
+        self.sent += len(frames)
 
 
 def zenoh_put(session: Any) -> Callable[[str, bytes], None]:
     """``put(key, data)`` on a Zenoh session: DATA_LOW priority, dropped under congestion (never blocks).
 
     Each key gets a declared publisher on its first message (a ``session.put`` per message costs several
-    times a declared publisher's put); the keys are one per message type and direction, a few dozen."""
+    times a declared publisher's put)."""
     import zenoh
 
     cc, prio = zenoh.CongestionControl.DROP, zenoh.Priority.DATA_LOW
@@ -182,6 +262,12 @@ def _class_of(name: str) -> Any:
 
 
 @functools.cache
+def _plan_of_id(msgid: int) -> _Plan | None:
+    cls = _dialect.mavlink_map.get(msgid)
+    return None if cls is None else _plan(cls.msgname)
+
+
+@functools.cache
 def _plan(name: str) -> _Plan:
     cls = _class_of(name)
     fields = []
@@ -193,4 +279,4 @@ def _plan(name: str) -> _Plan:
         start = sum(cls.lengths[:order])
         kind = "str" if ftype == "char" else ("list" if cls.array_lengths[order] else "scalar")
         fields.append(_Field(name, start, length, kind))
-    return _Plan(cls.unpacker, tuple(fields))
+    return _Plan(cls.msgname, cls.unpacker, tuple(fields))

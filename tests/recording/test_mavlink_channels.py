@@ -5,6 +5,7 @@ SITL recorder's handling of the agent's MAVLink keys."""
 import json
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -16,7 +17,16 @@ from qmhil.link.pipe import LoopbackLink
 from qmhil.procs import recorder
 from qmhil.recording import McapRecorder, Recording
 from qmhil.recording.jsonschema import validate
-from qmhil.recording.mavlink import MavlinkBusTap, mavlink_fields, mavlink_spec, parse_mavlink_topic
+from qmhil.recording.mavlink import (
+    FRAMES_VERSION,
+    MavlinkBusTap,
+    MavlinkFrames,
+    decode_frames,
+    frame_fields,
+    mavlink_fields,
+    mavlink_spec,
+    parse_mavlink_topic,
+)
 from qmhil.recording.topics import schema_for
 from qmhil.recording.writer import encode
 
@@ -109,18 +119,41 @@ def test_the_link_tap_sees_both_directions():
     assert sum(1 for d, *_ in seen if d == "rx") == link.codec_stats.frames_ok
 
 
-def test_bus_tap_keys_and_payloads():
+def test_bus_tap_batches_frames_as_sent():
     out: list[tuple[str, bytes]] = []
     tap = MavlinkBusTap(None, "qmhil/t", 0)
-    sent, _ = _sent_and_received(lambda mav: mav.heartbeat_encode(18, 8, 0, 0, 4, 3))
+    sent, received = _sent_and_received(lambda mav: mav.heartbeat_encode(18, 8, 0, 0, 4, 3))
     tap("tx", sent, 7)
     assert tap.dropped == 1 and not out  # no bus yet
     tap.put = lambda k, d: out.append((k, d))
     tap("tx", sent, 9)
-    tap("rx", sent, 11)
-    assert [k for k, _ in out] == ["qmhil/t/vehicle/0/mavlink/tx/HEARTBEAT", "qmhil/t/vehicle/0/mavlink/rx/HEARTBEAT"]
-    p = json.loads(out[0][1])
-    assert p["t_ns"] == 9 and p["t_link_ns"] == 9 and p["type"] == 18 and tap.sent == 2
+    tap("rx", received, 11)
+    tap.flush(12, older_than_s=60.0)
+    assert not out  # not old enough
+    tap.flush(12)
+    tap.flush(13)  # nothing waiting: nothing sent
+    assert [k for k, _ in out] == ["qmhil/t/vehicle/0/mavlink"]
+    batch = decode_frames(out[0][1])
+    assert (batch.v, batch.t_ns, batch.seq, batch.vehicle) == (FRAMES_VERSION, 12, 0, 0)
+    assert [(d, t) for d, t, _ in batch.frames] == [("tx", 9), ("rx", 11)]
+    assert batch.frames[0][2] == bytes(sent.get_msgbuf())  # the frame as on the wire
+    name, fields = frame_fields(batch.frames[1][2], 11)
+    assert name == "HEARTBEAT" and fields == mavlink_fields(received, 11) and fields["type"] == 18
+    assert tap.sent == 2 and tap.batches == 1
+
+
+def test_frame_fields_refuses_what_is_not_a_frame():
+    sent, _ = _sent_and_received(lambda mav: mav.heartbeat_encode(18, 8, 0, 0, 4, 3))
+    buf = bytes(sent.get_msgbuf())
+    for bad, why in ((b"", "not a MAVLink frame"), (b"\x00" * 20, "not a MAVLink frame"),
+                     (buf[:-3], "truncated"), (buf[:7] + b"\xff\xff\x7f" + buf[10:], "not in the dialect")):
+        with pytest.raises(ValueError, match=why):
+            frame_fields(bad, 0)
+    for bad, why in ((b"[]", "not a MavlinkFrames"), (b'{"v": 2, "t_ns": 0, "seq": 0, "vehicle": 0, "frames": []}',
+                                                      "version 2"),
+                     (b'{"v": 1, "t_ns": 0, "seq": 0, "vehicle": 0, "frames": [["up", 0, ""]]}', "direction")):
+        with pytest.raises(ValueError, match=why):
+            decode_frames(bad)
 
 
 def test_the_sitl_recorder_writes_mavlink_keys_with_their_schema(tmp_path):
@@ -128,20 +161,22 @@ def test_the_sitl_recorder_writes_mavlink_keys_with_their_schema(tmp_path):
 
     keys = TeamKeys("t")
     sent, _ = _sent_and_received(lambda mav: mav.set_attitude_target_encode(3, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5))
-    ok = encode({"t_ns": 42, **mavlink_fields(sent, 42)})
+    frame = bytes(sent.get_msgbuf())
+    batch = msgspec.json.encode(MavlinkFrames(FRAMES_VERSION, 50, 0, 0, [("tx", 42, frame), ("rx", 43, b"junk")]))
     path = tmp_path / "r.mcap"
     counts = {"messages": 0, "invalid": 0, "alive_events": 0}
     st = recorder._State()
     with McapRecorder(path) as rec:
-        recorder._write("qmhil/t/vehicle/0/mavlink/tx/SET_ATTITUDE_TARGET", ok, 1000, rec, keys, counts, st)
-        recorder._write("qmhil/t/vehicle/0/mavlink/tx/NOT_A_MESSAGE", ok, 1001, rec, keys, counts, st)
-        recorder._write("qmhil/t/vehicle/0/mavlink/tx/HEARTBEAT", b"not json", 1002, rec, keys, counts, st)
-        recorder._write("qmhil/t/vehicle/0/mavlink/tx/HEARTBEAT", b'{"t_ns": 1.5}', 1003, rec, keys, counts, st)
-    assert counts["messages"] == 1 and counts["mavlink"] == 1 and counts["invalid"] == 3
+        recorder._write("qmhil/t/vehicle/0/mavlink", batch, 1000, rec, keys, counts, st)
+        recorder._write("qmhil/t/vehicle/1/mavlink", batch, 1001, rec, keys, counts, st)  # vehicle 0's batch
+        recorder._write("qmhil/t/vehicle/0/mavlink", b"not json", 1002, rec, keys, counts, st)
+        recorder._write("qmhil/t/vehicle/0/mavlink", b'{"t_ns": 1.5}', 1003, rec, keys, counts, st)
+    assert counts["messages"] == 1 and counts["mavlink"] == 1 and counts["invalid"] == 4  # 3 batches + 1 frame
     msgs = list(Recording(path).messages())
     good = [m for m in msgs if "/mavlink/" in m.topic]
     assert len(good) == 1 and good[0].schema_name == "mavlink.SET_ATTITUDE_TARGET"
-    assert good[0].data == ok  # unchanged
+    assert good[0].topic == "/qmhil/t/vehicle/0/mavlink/tx/SET_ATTITUDE_TARGET"
+    assert good[0].data == encode({"t_ns": 42, **mavlink_fields(sent, 42)})  # as one message on its own would be
     assert good[0].log_time_ns == 1000 and good[0].decoded()["t_ns"] == 42
     spec = mavlink_spec("SET_ATTITUDE_TARGET")
     assert spec is not None and validate(good[0].decoded(), spec.schema) == []
