@@ -25,10 +25,10 @@ Telemetry lands in a :class:`Telemetry` snapshot (:meth:`AgentLink.telemetry`): 
 local position/velocity, armed, custom mode / offboard flag, heartbeat age, link health, TIMESYNC
 offset and round trip, codec error counts.
 
-Tap: an optional ``tap(direction, msg, now_ns)`` (:data:`Tap`) sees every message the link puts on the
-wire (``"tx"``, after encoding, so its sequence number and ids are set) and every message it decoded from
-a received datagram (``"rx"``, before handling), as pymavlink message objects — for a recorder, without
-parsing the bytes twice. A tap that raises is the caller's bug and propagates.
+Tap: an optional ``tap(direction, frame, now_ns)`` (:data:`Tap`) sees every frame the link puts on the
+wire (``"tx"``) and every frame it decoded from a received datagram (``"rx"``, before handling), as the
+frame's bytes — for a recorder, which decodes them when it writes them
+(:func:`qmhil.recording.mavlink.frame_fields`). A tap that raises is the caller's bug and propagates.
 """
 
 from __future__ import annotations
@@ -50,7 +50,6 @@ from qmhil.link.codec import (
     decode_param_value,
     encode_param_value,
     mavlink,
-    spec_encoder_name,
 )
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, describe_custom_mode, main_mode_of
 from qmhil.rotations import vec_norm
@@ -71,8 +70,8 @@ M = mavlink
 _NS = 1_000_000_000
 _SP_MAX_GAP_NS = 500_000_000
 
-Tap = Callable[[str, Any, int], None]
-"""``tap(direction, msg, now_ns)``: direction ``"tx"`` or ``"rx"``, a decoded pymavlink message, the link's time."""
+Tap = Callable[[str, bytes, int], None]
+"""``tap(direction, frame, now_ns)``: direction ``"tx"`` or ``"rx"``, the frame's bytes, the link's time."""
 
 DEFAULT_TELEMETRY_HZ: Mapping[int, float] = {
     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 100.0,
@@ -415,7 +414,7 @@ class AgentLink:
         tap, now = self.tap, int(now_ns)
         for msg in self.codec.decode_datagram(datagram):
             if tap is not None:
-                tap("rx", msg, now)
+                tap("rx", bytes(msg.get_msgbuf()), now)
             try:
                 self._handle(msg, now)
             except (ValueError, TypeError, OverflowError, IndexError) as err:
@@ -615,16 +614,17 @@ class AgentLink:
 
     # ------------------------------------------------------------------ helpers
     def _emit_fields(self, msgid: int, now_ns: int, *fields: Any) -> None:
-        """:meth:`_emit` of ``mav.<name>_encode(*fields)``; without a tap, no pymavlink object is built."""
-        if self.tap is None:
-            self._out.append(self.codec.pack(msgid, now_ns, *fields))
-        else:
-            self._emit(getattr(self.codec.mav, spec_encoder_name(msgid))(*fields), now_ns)
+        """:meth:`_emit` of ``mav.<name>_encode(*fields)``, packed without building a pymavlink object."""
+        frame = self.codec.pack(msgid, now_ns, *fields)
+        self._out.append(frame)
+        if self.tap is not None:
+            self.tap("tx", frame, now_ns)
 
     def _emit(self, msg: Any, now_ns: int) -> None:
-        self._out.append(self.codec.encode(msg, now_ns))
+        frame = self.codec.encode(msg, now_ns)
+        self._out.append(frame)
         if self.tap is not None:
-            self.tap("tx", msg, now_ns)
+            self.tap("tx", frame, now_ns)
 
     def _boot_ms(self, now_ns: int) -> int:
         t0 = self._t0_ns if self._t0_ns is not None else now_ns

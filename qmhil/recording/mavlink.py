@@ -189,7 +189,7 @@ def decode_frames(data: bytes) -> MavlinkFrames:
 
 
 class MavlinkBusTap:
-    """``AgentLink`` tap that keeps each message's frame and publishes them in batches as :class:`MavlinkFrames`
+    """``AgentLink`` tap that keeps each frame and publishes them in batches as :class:`MavlinkFrames`
     with ``put(key, json_bytes)`` on ``<prefix>/vehicle/<i>/mavlink``.
 
     The owner calls :meth:`flush` once per tick (and with ``older_than_s`` when idle, so a quiet link's frames
@@ -210,13 +210,13 @@ class MavlinkBusTap:
         self.batches = 0
         self.dropped = 0
 
-    def __call__(self, direction: str, msg: Any, now_ns: int) -> None:
+    def __call__(self, direction: str, frame: bytes, now_ns: int) -> None:
         if self.put is None:
             self.dropped += 1
             return
         if not self._pending:
             self._oldest_mono = time.monotonic()
-        self._pending.append((direction, int(now_ns), bytes(msg.get_msgbuf())))
+        self._pending.append((direction, int(now_ns), frame))
         if len(self._pending) >= self._max_pending:
             self.flush(int(now_ns))
 

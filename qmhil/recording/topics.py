@@ -38,7 +38,7 @@ from typing import Any
 
 from qmhil.recording.foxglove import FRAME_TRANSFORM_SCHEMA, SCENE_UPDATE_SCHEMA, TeamScene
 from qmhil.recording.jsonschema import BOOL, INT, NUM, arr, obj, vec, vecs
-from qmhil.recording.mavlink import DIRECTIONS, mavlink_fields, mavlink_spec, mavlink_topic, parse_mavlink_topic
+from qmhil.recording.mavlink import DIRECTIONS, frame_fields, mavlink_spec, mavlink_topic, parse_mavlink_topic
 from qmhil.recording.writer import TopicSpec
 
 __all__ = ["SPECS", "RunTopics", "schema_for", "plant_truth"]
@@ -156,7 +156,7 @@ class RunTopics:
         self._truth_decimation = truth_decimation
         self.link_offset_ns: int | None = None
         """Link clock minus scenario time (the pre-roll), once the team is released; before: pre-roll."""
-        self._mav_topics: dict[tuple[int, str, int], str] = {}
+        self._mav_topics: dict[tuple[int, str, str], str] = {}
         self.mavlink_messages = 0
 
     def emit(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
@@ -213,24 +213,25 @@ class RunTopics:
                 self.emit("tf", ps.t_ns, tf)
             self.emit("scene", ps.t_ns, self._scene.update(ps))
 
-    def mavlink(self, vehicle: int, direction: str, msg: Any, t_link_ns: int) -> None:
-        """One MAVLink message of vehicle ``vehicle``'s link (an :class:`~qmhil.link.AgentLink` tap)."""
+    def mavlink(self, vehicle: int, direction: str, frame: bytes, t_link_ns: int) -> None:
+        """One MAVLink frame of vehicle ``vehicle``'s link (an :class:`~qmhil.link.AgentLink` tap)."""
         if self.sink is None:
             return
-        key = (vehicle, direction, msg.get_msgId())
+        name, fields = frame_fields(frame, t_link_ns)
+        key = (vehicle, direction, name)
         topic = self._mav_topics.get(key)
         if topic is None:
-            topic = self._mav_topics[key] = mavlink_topic(vehicle, direction, msg.get_type())
+            topic = self._mav_topics[key] = mavlink_topic(vehicle, direction, name)
         off = self.link_offset_ns
         t_ns = 0 if off is None else max(0, int(t_link_ns) - off)
-        self.sink(topic, t_ns, mavlink_fields(msg, t_link_ns))
+        self.sink(topic, t_ns, fields)
         self.mavlink_messages += 1
 
-    def mavlink_tap(self, vehicle: int) -> Callable[[str, Any, int], None] | None:
+    def mavlink_tap(self, vehicle: int) -> Callable[[str, bytes, int], None] | None:
         """The tap for vehicle ``vehicle``'s link, or ``None`` without a sink (nothing to record)."""
         if self.sink is None:
             return None
-        return lambda direction, msg, t_link_ns: self.mavlink(vehicle, direction, msg, t_link_ns)
+        return lambda direction, frame, t_link_ns: self.mavlink(vehicle, direction, frame, t_link_ns)
 
     def end(self, t_ns: int, duration_s: float, wall_s: float, steps: int, preroll_s: float = 0.0,
             preroll_wall_s: float = 0.0) -> None:

@@ -102,7 +102,7 @@ def test_floats_are_the_wire_float32_values():
 
 def test_the_link_tap_sees_both_directions():
     seen: list[tuple[str, str, int]] = []
-    link = agent_link(1, tap=lambda d, msg, t: seen.append((d, msg.get_type(), t)))
+    link = agent_link(1, tap=lambda d, frame, t: seen.append((d, frame_fields(frame, t)[0], t)))
     mock = Px4Mock(Px4MockConfig(sysid=2))
     pipe = LoopbackLink(link, mock)
     est = VehicleEstimate(0, np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3), np.zeros(3))
@@ -123,11 +123,11 @@ def test_bus_tap_batches_frames_as_sent():
     out: list[tuple[str, bytes]] = []
     tap = MavlinkBusTap(None, "qmhil/t", 0)
     sent, received = _sent_and_received(lambda mav: mav.heartbeat_encode(18, 8, 0, 0, 4, 3))
-    tap("tx", sent, 7)
+    tap("tx", bytes(sent.get_msgbuf()), 7)
     assert tap.dropped == 1 and not out  # no bus yet
     tap.put = lambda k, d: out.append((k, d))
-    tap("tx", sent, 9)
-    tap("rx", received, 11)
+    tap("tx", bytes(sent.get_msgbuf()), 9)
+    tap("rx", bytes(received.get_msgbuf()), 11)
     tap.flush(12, older_than_s=60.0)
     assert not out  # not old enough
     tap.flush(12)
