@@ -106,6 +106,7 @@ class NodeSync:
         self._cond = threading.Condition()
         self._seen: dict[tuple[str, int], int] = {}
         self._engaged: set[tuple[str, int]] = set()
+        self._awaiting: tuple[str, int] | None = None  # (role, t_ns) of the wait in progress
         self.waits = 0
         self.republished = 0
         self.timeouts: dict[str, int] = {}
@@ -116,9 +117,14 @@ class NodeSync:
                 node = (role, i)
                 self._seen[node] = max(self._seen.get(node, -1), msg.t_ns)
                 self._engaged.add(node)
-                self._cond.notify_all()
+                # wake the waiting loop only when this answer completes what it waits for, not once per node
+                if self._awaiting is not None and self._awaiting[0] == role and not self._late(*self._awaiting):
+                    self._cond.notify_all()
 
         return on
+
+    def _late(self, role: str, t_ns: int) -> list[tuple[str, int]]:
+        return [n for n in self._engaged if n[0] == role and self._seen.get(n, -1) < t_ns]
 
     def wait(self, role: str, t_ns: int, stop: threading.Event,
              republish: Callable[[list[int]], None] | None = None) -> list[str]:
@@ -132,29 +138,38 @@ class NodeSync:
         next_cue = start + REPUBLISH_S
         with self._cond:
             self.waits += 1
-            while True:
-                late = [n for n in self._engaged if n[0] == role and self._seen.get(n, -1) < t_ns]
-                if not late or stop.is_set():
-                    return []
-                now = time.monotonic()
-                if republish is not None and now >= next_cue:
-                    self.republished += len(late)
-                    self._cond.release()
-                    try:
-                        republish([n[1] for n in late])
-                    finally:
-                        self._cond.acquire()
-                    next_cue = now + REPUBLISH_S
-                left = end - time.monotonic()
-                if left <= 0:
-                    for n in late:
-                        self._engaged.discard(n)
-                        name = f"{n[0]}-{n[1]}"
-                        self.timeouts[name] = self.timeouts.get(name, 0) + 1
-                        log("plant", f"lockstep: {name} did not answer t = {t_ns * 1e-9:.3f} s within "
-                                     f"{self.timeout_s:g} s; not waiting for it until it answers again")
-                    return [f"{n[0]}-{n[1]}" for n in late]
-                self._cond.wait(min(left, REPUBLISH_S))
+            self._awaiting = (role, t_ns)
+            try:
+                return self._wait(role, t_ns, stop, republish, end, next_cue)
+            finally:
+                self._awaiting = None
+
+    def _wait(self, role: str, t_ns: int, stop: threading.Event, republish: Callable[[list[int]], None] | None,
+              end: float, next_cue: float) -> list[str]:
+        """:meth:`wait`'s loop, with the condition held."""
+        while True:
+            late = self._late(role, t_ns)
+            if not late or stop.is_set():
+                return []
+            now = time.monotonic()
+            if republish is not None and now >= next_cue:
+                self.republished += len(late)
+                self._cond.release()
+                try:
+                    republish([n[1] for n in late])
+                finally:
+                    self._cond.acquire()
+                next_cue = now + REPUBLISH_S
+            left = end - time.monotonic()
+            if left <= 0:
+                for n in late:
+                    self._engaged.discard(n)
+                    name = f"{n[0]}-{n[1]}"
+                    self.timeouts[name] = self.timeouts.get(name, 0) + 1
+                    log("plant", f"lockstep: {name} did not answer t = {t_ns * 1e-9:.3f} s within "
+                                 f"{self.timeout_s:g} s; not waiting for it until it answers again")
+                return [f"{n[0]}-{n[1]}" for n in late]
+            self._cond.wait(min(left, REPUBLISH_S))
 
 
 @dataclass
