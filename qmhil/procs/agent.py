@@ -93,8 +93,12 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             k = bus.keys
             if mav_tap is not None:
                 mav_tap.put = zenoh_put(bus.session)  # the link's MAVLink frames, per tick, for the recorder
-            sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=timer.on_setpoint)
-            ft_in = bus.latest(k.ft(vehicle), bm.FtSample)
+            def on_setpoint(m: bm.VehicleSetpoint) -> None:
+                timer.on_setpoint(m)
+                wake.notify()  # a tick may be waiting for its instant's setpoint
+
+            sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=on_setpoint)
+            ft_in = bus.latest(k.ft(vehicle), bm.FtSample, on_update=lambda _m: wake.notify())
             arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify())
             cmd_out = bus.publisher(k.arm_command(vehicle), bm.ArmCommand)
             status_out = bus.publisher(k.status(vehicle), bm.AgentStatus)
@@ -116,7 +120,10 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             last_cmd: bm.ArmCommand | None = None
             waiting_since: tuple[int, float] | None = None  # (cue t_ns, monotonic s) of a tick awaiting inputs
             while not stop.is_set():
-                timeout = 0.1 if waiting_since is None else 0.001
+                # inputs wake the loop (arm state, F/T, setpoint, datagrams); a tick waiting for its instant's
+                # inputs wakes at the end of its wait at the latest
+                timeout = 0.1 if waiting_since is None else max(
+                    0.0, p.same_instant_wait_s - (time.monotonic() - waiting_since[1]))
                 readable, _, _ = select.select([udp.fileno(), wake.fileno()], [], [], timeout)
                 if wake.fileno() in readable:
                     wake.drain()
