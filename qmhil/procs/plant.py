@@ -451,33 +451,45 @@ def _send(ap: _Autopilot, data: bytes) -> None:
 
 
 def _await_actuators(aps: list[_Autopilot], time_usec: int, motor: np.ndarray, stop: threading.Event) -> bool:
-    """Wait for every autopilot's HIL_ACTUATOR_CONTROLS of ``time_usec``. False if asked to stop."""
-    waiting = {ap.sock: ap for ap in aps}
+    """Wait for every autopilot's HIL_ACTUATOR_CONTROLS of ``time_usec``. False if asked to stop.
+
+    One autopilot after the other (all are needed): read what has arrived, and only if its answer is not in yet,
+    wait on that socket (up to 0.2 s at a time, to see a stop)."""
     warned = time.monotonic() + 5.0
-    while waiting:
-        if stop.is_set():
-            return False
-        readable, _, _ = select.select(list(waiting), [], [], 0.2)
-        if not readable and time.monotonic() > warned:
-            log("plant", f"lockstep: still waiting for autopilot(s) {sorted(a.index for a in waiting.values())}")
-            warned = time.monotonic() + 5.0
-        for sock in readable:
-            ap = waiting[sock]
+    for ap in aps:
+        sock = ap.sock
+        while True:
             try:
-                data = sock.recv(65536)
+                data = sock.recv(65536, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                if stop.is_set():
+                    return False
+                readable, _, _ = select.select([sock], [], [], 0.2)
+                if not readable and time.monotonic() > warned:
+                    log("plant", f"lockstep: still waiting for autopilot {ap.index}")
+                    warned = time.monotonic() + 5.0
+                continue
             except OSError as e:
                 raise PlantError(f"autopilot {ap.index}: connection lost ({e})") from None
             if not data:
                 raise PlantError(f"autopilot {ap.index} closed the simulator connection")
             ap.bytes_in += len(data)
-            for msg in ap.framer.feed(data):
-                if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-                    continue
-                ap.actuator_msgs += 1
-                if int(msg.time_usec) != time_usec:
-                    ap.stale_actuators += 1
-                    continue
-                motor[ap.index] = motor_commands(msg)
-                ap.armed = armed(msg)
-                waiting.pop(sock, None)
+            if _take_actuators(ap, data, time_usec, motor):
+                break
     return True
+
+
+def _take_actuators(ap: _Autopilot, data: bytes, time_usec: int, motor: np.ndarray) -> bool:
+    """Feed ``data`` to ``ap``'s framer; True once its HIL_ACTUATOR_CONTROLS of ``time_usec`` is in ``motor``."""
+    done = False
+    for msg in ap.framer.feed(data):
+        if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            continue
+        ap.actuator_msgs += 1
+        if int(msg.time_usec) != time_usec:
+            ap.stale_actuators += 1
+            continue
+        motor[ap.index] = motor_commands(msg)
+        ap.armed = armed(msg)
+        done = True
+    return done
