@@ -5,9 +5,11 @@ Starts, each in its own session/process group (stdout/stderr to ``DIR/logs/<name
 the Zenoh router, the recorder (``DIR/run.mcap``), the plant, one PX4 mock autopilot and one agent per
 vehicle, and the supervisor — ``3 + 2N`` processes. It follows the run on the bus (liveliness, object
 state, agent status, ground truth) and ends it when the scenario time reaches the duration, on Ctrl-C
-(SIGINT) or SIGTERM, or when a child dies. Children are stopped by pid in dependency order (supervisor,
-agents, plant, autopilots, recorder, router): SIGINT, then SIGTERM, then SIGKILL, each after a grace
-period. Then ``DIR/summary.json`` (the ``qmhil run`` fields computed from the recording, plus a
+(SIGINT) or SIGTERM, or when a child dies. Children are stopped by pid in dependency order (plant,
+supervisor, agents, autopilots, recorder, router): SIGINT, then SIGTERM, then SIGKILL, each after a grace
+period. The plant goes first, so the simulated world stops where the run ended: a plant still stepping
+while its nodes stop would fly the team on without them (unpowered arms, held setpoints) into the
+recording's tail. Then ``DIR/summary.json`` (the ``qmhil run`` fields computed from the recording, plus a
 ``sitl`` section with every process's exit code and loop statistics) is written and printed.
 
 Zenoh: the children run as *peers* (``network.zenoh_mode = "peer"``, listening on loopback): they find
@@ -50,7 +52,7 @@ from qmhil.sitl.summary import read_recording, summarize
 
 __all__ = ["Child", "RunOutcome", "main", "child_commands"]
 
-STOP_ORDER = ("supervisor", "agent", "plant", "px4-mock", "recorder", "router")
+STOP_ORDER = ("plant", "supervisor", "agent", "px4-mock", "recorder", "router")
 _CAUSE_ORDER = ("router", "plant", "recorder", "supervisor", "agent", "px4-mock")
 """When several children die together, the first failed one in this order is named as the cause."""
 _GRACE_S = (5.0, 3.0)  # after SIGINT, after SIGTERM (then SIGKILL)
