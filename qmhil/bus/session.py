@@ -202,7 +202,9 @@ class TypedPublisher(Generic[M]):
 
 
 class Latest(Generic[M]):
-    """Newest valid message on a key, with a TTL on the shared clock. Thread-safe."""
+    """Newest valid message on a key, with a TTL on the shared clock. Thread-safe: :meth:`offer` (Zenoh's
+    threads) swaps the held message and its counters under a lock; readers take the held message with one
+    reference read, which is atomic."""
 
     def __init__(self, cls: type[M], ttl_ns: int, on_update: Callable[[M], None] | None = None) -> None:
         self.cls = cls
@@ -241,29 +243,28 @@ class Latest(Generic[M]):
 
     def get(self, now_ns: int) -> M | None:
         """The held message if it is fresh at ``now_ns`` (shared clock), else None."""
-        with self._lock:
-            msg = self._msg
-            if msg is None:
-                return None
-            age = now_ns - msg.t_ns
-            if age > self.ttl_ns or age < -self.ttl_ns:
+        msg = self._msg  # one read of one reference: atomic, no lock needed (the counters below take it)
+        if msg is None:
+            return None
+        age = now_ns - msg.t_ns
+        if age > self.ttl_ns or age < -self.ttl_ns:
+            with self._lock:
                 self.stale_reads += 1
-                return None
-            return msg
+            return None
+        return msg
 
     def peek(self) -> M | None:
         """The held message regardless of age (displays and logs only, never control)."""
-        with self._lock:
-            return self._msg
+        return self._msg
 
     def age_ns(self, now_ns: int) -> int | None:
-        with self._lock:
-            return None if self._msg is None else now_ns - self._msg.t_ns
+        msg = self._msg
+        return None if msg is None else now_ns - msg.t_ns
 
     def rx_age_s(self) -> float | None:
         """Wall-clock seconds since the last valid message arrived."""
-        with self._lock:
-            return None if self._rx_mono_ns is None else (time.monotonic_ns() - self._rx_mono_ns) * 1e-9
+        rx = self._rx_mono_ns
+        return None if rx is None else (time.monotonic_ns() - rx) * 1e-9
 
 
 @dataclass
@@ -276,6 +277,8 @@ class LivelinessWatch:
     events: list[tuple[int, str, bool]] = field(default_factory=list)
     """(monotonic ns, key, alive) for every PUT/DELETE seen."""
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    _alive_keys: dict[tuple[str, int], str] = field(default_factory=dict, init=False, repr=False)
+    """(role, index) → token key, as :meth:`TeamKeys.alive` spells it (built once per pair)."""
 
     def on_sample(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -301,8 +304,13 @@ class LivelinessWatch:
         return out
 
     def is_alive(self, role: str, i: int = 0) -> bool:
-        with self._lock:
-            return self.keys.alive(role, i) in self.present
+        try:
+            key = self._alive_keys[role, i]
+        except KeyError:  # first ask
+            key = self._alive_keys[role, i] = self.keys.alive(role, i)
+        except TypeError:  # an unhashable index: TeamKeys.alive judges it
+            key = self.keys.alive(role, i)
+        return key in self.present  # one set lookup: atomic against on_sample's add/discard, no lock needed
 
 
 class Bus:
