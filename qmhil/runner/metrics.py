@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from array import array
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -68,29 +68,31 @@ class MetricsAccumulator:
         self._env = False
         self._p_obj: tuple[int, np.ndarray] | None = None
         self._f_true: tuple[int, np.ndarray] | None = None
+        self._handlers: dict[str, Callable[[int, Mapping[str, Any]], None]] = {
+            "truth/tick": self._on_tick, "truth/contacts": self._on_contacts, "truth/object": self._on_object,
+            "object/reference": self._on_reference, "supervisor/allocation": self._on_allocation,
+            "run/end": self._on_end,
+        }
         self.ensure_vehicles(n_vehicles)
 
     def on_message(self, topic: str, t_ns: int, p: Mapping[str, Any]) -> None:
-        topic = topic.lstrip("/")
-        if topic == "truth/tick":
-            self._on_tick(t_ns, p)
-        elif topic.startswith("vehicle/") and topic.endswith("/status"):
-            self._on_status(t_ns, int(topic.split("/")[1]), p)
-        elif topic == "truth/contacts":
-            self._f_true = (t_ns, _arr(p["f_e_W"]))
-        elif topic == "truth/object":
-            self._p_obj = (t_ns, _arr(p["p_W"]))
-        elif topic == "object/reference":
-            if self._p_obj is not None:
-                self.t_pos.append(t_ns * 1e-9)
-                self.pos_err.append(vec_norm(self._p_obj[1] - _arr(p["p_W"])))
-        elif topic == "supervisor/allocation":
-            self.solve_us.append(_num(p.get("solve_us")))
-            if not p["feasible"]:
-                self.infeasible += 1
-            self.m_hat.append(p.get("m_hat"))
-        elif topic == "run/end":
-            self.wall_s = p.get("wall_s")
+        handler = self._handlers.get(topic)
+        if handler is None:
+            handler = self._handler(topic)
+        handler(t_ns, p)
+
+    def _handler(self, topic: str) -> Callable[[int, Mapping[str, Any]], None]:
+        """The handler of ``topic`` (with or without the leading ``/``), cached; a no-op for other topics."""
+        name = topic.lstrip("/")
+        if name.startswith("vehicle/") and name.endswith("/status"):
+            i = int(name.split("/")[1])  # raises (uncached) on a malformed vehicle topic
+
+            def handler(t_ns: int, p: Mapping[str, Any]) -> None:
+                self._on_status(t_ns, i, p)
+        else:
+            handler = self._handlers.get(name, _ignore)
+        self._handlers[topic] = handler
+        return handler
 
     def summary(self) -> dict[str, Any]:
         duration_s = (self.last_tick_ns or 0) * 1e-9
@@ -124,11 +126,13 @@ class MetricsAccumulator:
     def _on_tick(self, t_ns: int, p: Mapping[str, Any]) -> None:
         t = t_ns * 1e-9
         engaged = p["engaged"]
-        self.ensure_vehicles(len(engaged))
+        if len(engaged) > self.n:
+            self.ensure_vehicles(len(engaged))
+        was = self._engaged
         for i, eng in enumerate(engaged):
-            if eng and not self._engaged[i]:
+            if eng and not was[i]:
                 self.new_contact_t.append(t)
-            self._engaged[i] = bool(eng)
+            was[i] = bool(eng)
         m = p.get("margin_min_N")
         if m is not None and math.isfinite(m):
             self.min_margin = min(self.min_margin, float(m))
@@ -143,18 +147,45 @@ class MetricsAccumulator:
     def _on_status(self, t_ns: int, i: int, p: Mapping[str, Any]) -> None:
         if self._f_true is None:
             return
-        self.ensure_vehicles(i + 1)
+        if i >= self.n:
+            self.ensure_vehicles(i + 1)
         f_true = self._f_true[1][i]
+        # f_d, f_hat, f_lpf minus the true force in one array operation; |f_true − f_d| = |f_d − f_true|
+        d_f, d_est, d_lpf = _arr((p["f_d_W"], p["f_hat_W"], p["f_lpf_W"])) - f_true
         self.f_t[i].append(t_ns * 1e-9)
-        self.f_err[i].append(vec_norm(f_true - _arr(p["f_d_W"])))
-        self.est_err[i].append(vec_norm(_arr(p["f_hat_W"]) - f_true))
-        self.lpf_err[i].append(vec_norm(_arr(p["f_lpf_W"]) - f_true))
+        self.f_err[i].append(vec_norm(d_f))
+        self.est_err[i].append(vec_norm(d_est))
+        self.lpf_err[i].append(vec_norm(d_lpf))
+
+    def _on_contacts(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        self._f_true = (t_ns, _arr(p["f_e_W"]))
+
+    def _on_object(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        self._p_obj = (t_ns, _arr(p["p_W"]))
+
+    def _on_reference(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        if self._p_obj is not None:
+            self.t_pos.append(t_ns * 1e-9)
+            self.pos_err.append(vec_norm(self._p_obj[1] - _arr(p["p_W"])))
+
+    def _on_allocation(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        self.solve_us.append(_num(p.get("solve_us")))
+        if not p["feasible"]:
+            self.infeasible += 1
+        self.m_hat.append(p.get("m_hat"))
+
+    def _on_end(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        self.wall_s = p.get("wall_s")
 
 
 # ---------------------------------------------------------------------------------------------- private
 def _arr(x: Any) -> np.ndarray:
     """A float array from (nested) lists; ``None`` becomes NaN."""
     return np.asarray(x, dtype=np.float64)
+
+
+def _ignore(t_ns: int, p: Mapping[str, Any]) -> None:
+    pass
 
 
 def _num(x: Any) -> float:
