@@ -149,6 +149,7 @@ class RunTopics:
                  truth_decimation: int = TRUTH_DECIMATION) -> None:
         self.sink = sink
         self.metrics = metrics
+        self._on_message = metrics.on_message
         self._plant = plant
         self._scene: TeamScene | None = None
         self._scene_period_ns = round(1e9 / scene_hz)
@@ -161,9 +162,10 @@ class RunTopics:
 
     def emit(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
         """The one path out of the runner: the metrics and the recording see the same dict."""
-        self.metrics.on_message(topic, t_ns, payload)
-        if self.sink is not None:
-            self.sink(topic, t_ns, payload)
+        self._on_message(topic, t_ns, payload)
+        sink = self.sink
+        if sink is not None:
+            sink(topic, t_ns, payload)
 
     def supervisor(self, t_ns: int, ps: Any, ref: Any, alloc: Any, wrench: Any, solve_us: float,
                    m_hat: float) -> None:
@@ -191,12 +193,16 @@ class RunTopics:
     def plant(self, k: int, ps: Any) -> None:
         """After plant step ``k`` (``ps.t_ns`` = (k + 1) plant periods)."""
         margin = math.inf
+        engaged = []
         for c in ps.contacts:
+            e = bool(c.engaged)
+            engaged.append(e)
             m = c.margin_N
-            if c.engaged and m < margin:  # NaN never compares smaller: a diverged contact is skipped
+            if e and m < margin:  # NaN never compares smaller: a diverged contact is skipped
                 margin = m
-        self.emit("truth/tick", ps.t_ns, {
-            "engaged": [bool(c.engaged) for c in ps.contacts],
+        t_ns = ps.t_ns
+        self.emit("truth/tick", t_ns, {
+            "engaged": engaged,
             "margin_min_N": float(margin) if math.isfinite(margin) else None,
             "env_contact": bool(ps.env_in_contact), "slip_events": int(ps.slip_events),
             "contact_losses": int(ps.contact_losses),
@@ -204,14 +210,14 @@ class RunTopics:
         if self.sink is None:
             return
         if k % self._truth_decimation == 0:
-            self.emit("plant/truth", ps.t_ns, plant_truth(ps))
-        if ps.t_ns >= self._next_scene_ns:
-            self._next_scene_ns = (ps.t_ns // self._scene_period_ns + 1) * self._scene_period_ns
+            self.emit("plant/truth", t_ns, plant_truth(ps))
+        if t_ns >= self._next_scene_ns:
+            self._next_scene_ns = (t_ns // self._scene_period_ns + 1) * self._scene_period_ns
             if self._scene is None:
                 self._scene = TeamScene(self._plant)
             for tf in self._scene.transforms(ps):
-                self.emit("tf", ps.t_ns, tf)
-            self.emit("scene", ps.t_ns, self._scene.update(ps))
+                self.emit("tf", t_ns, tf)
+            self.emit("scene", t_ns, self._scene.update(ps))
 
     def mavlink(self, vehicle: int, direction: str, msg: Any, t_link_ns: int) -> None:
         """One MAVLink message of vehicle ``vehicle``'s link (an :class:`~qmhil.link.AgentLink` tap)."""

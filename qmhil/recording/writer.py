@@ -111,9 +111,8 @@ class McapRecorder:
         self._f: BinaryIO | None = None
         self._w: Writer | None = None
         self._specs: dict[str, TopicSpec] = {}
-        self._channels: dict[str, tuple[int, bool]] = {}
+        self._channels: dict[str, _Channel] = {}
         self._schema_ids: dict[tuple[str, str], int] = {}
-        self._seq: dict[str, int] = {}
         self._last_flush_ns: int | None = None
         self.messages_written = 0
 
@@ -152,40 +151,34 @@ class McapRecorder:
 
     def write(self, topic: str, t_ns: int, fields: Mapping[str, Any], log_time_ns: int | None = None) -> None:
         """Record one message on ``/topic``; ``t_ns`` is its publish time, ``log_time_ns`` its receive time."""
-        w = self._w
-        assert w is not None, "use McapRecorder in a with block (or call open())"
         ch = self._channels.get(topic)
         if ch is None:
-            ch = self._channel(w, topic, t_ns, fields)
-        cid, stamp = ch
-        seq = self._seq[topic]
-        self._seq[topic] = seq + 1
-        data = encode({"t_ns": t_ns, **fields} if stamp else fields)
-        log_ns = t_ns if log_time_ns is None else log_time_ns
-        w.add_message(cid, log_time=log_ns, publish_time=t_ns, sequence=seq, data=data)
-        self.messages_written += 1
-        if self._last_flush_ns is None:
-            self._last_flush_ns = log_ns
-        elif log_ns - self._last_flush_ns >= self._flush_period_ns:
-            w.flush()
-            self._last_flush_ns = log_ns
+            ch = self._channel(topic, t_ns, fields)
+        seq = ch.seq
+        ch.seq = seq + 1
+        data = _ENCODER.encode({"t_ns": t_ns, **fields} if ch.stamp else fields)
+        self._add(ch.id, t_ns if log_time_ns is None else log_time_ns, t_ns, seq, data)
 
     def write_raw(self, topic: str, data: bytes, publish_time_ns: int, log_time_ns: int) -> None:
         """Record an already-encoded JSON payload unchanged on ``/topic`` (registered with ``stamp=False``)."""
-        w = self._w
-        assert w is not None, "use McapRecorder in a with block (or call open())"
         ch = self._channels.get(topic)
         if ch is None:
-            ch = self._channel(w, topic, publish_time_ns, {})
-        seq = self._seq[topic]
-        self._seq[topic] = seq + 1
-        w.add_message(ch[0], log_time=log_time_ns, publish_time=publish_time_ns, sequence=seq, data=data)
+            ch = self._channel(topic, publish_time_ns, {})
+        seq = ch.seq
+        ch.seq = seq + 1
+        self._add(ch.id, log_time_ns, publish_time_ns, seq, data)
+
+    def _add(self, cid: int, log_ns: int, publish_ns: int, seq: int, data: bytes) -> None:
+        w = self._w
+        assert w is not None, "use McapRecorder in a with block (or call open())"
+        w.add_message(cid, log_ns, data, publish_ns, seq)
         self.messages_written += 1
-        if self._last_flush_ns is None:
-            self._last_flush_ns = log_time_ns
-        elif log_time_ns - self._last_flush_ns >= self._flush_period_ns:
+        last = self._last_flush_ns
+        if last is None:
+            self._last_flush_ns = log_ns
+        elif log_ns - last >= self._flush_period_ns:
             w.flush()
-            self._last_flush_ns = log_time_ns
+            self._last_flush_ns = log_ns
 
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """A metadata record now (MCAP allows them anywhere before the summary section)."""
@@ -197,7 +190,9 @@ class McapRecorder:
         if self._w is not None:
             self._w.flush()
 
-    def _channel(self, w: Writer, topic: str, t_ns: int, fields: Mapping[str, Any]) -> tuple[int, bool]:
+    def _channel(self, topic: str, t_ns: int, fields: Mapping[str, Any]) -> _Channel:
+        w = self._w
+        assert w is not None, "use McapRecorder in a with block (or call open())"
         spec = self._specs.get(topic) or self._lookup(topic)
         if spec is None:
             spec = TopicSpec(f"qmhil.{topic.strip('/').replace('/', '.')}",
@@ -210,9 +205,19 @@ class McapRecorder:
             self._schema_ids[key] = sid
         cid = w.register_channel(topic=f"/{topic.lstrip('/')}", message_encoding=MessageEncoding.JSON,
                                  schema_id=sid, metadata=dict(spec.metadata))
-        self._channels[topic] = (cid, spec.stamp)
-        self._seq[topic] = 0
-        return cid, spec.stamp
+        ch = self._channels[topic] = _Channel(cid, spec.stamp)
+        return ch
+
+
+class _Channel:
+    """A recorded topic's MCAP channel id, whether its payloads get ``t_ns``, and its next sequence number."""
+
+    __slots__ = ("id", "stamp", "seq")
+
+    def __init__(self, cid: int, stamp: bool) -> None:
+        self.id = cid
+        self.stamp = stamp
+        self.seq = 0
 
 
 def _plain(x: Any) -> Any:

@@ -18,6 +18,7 @@ is reported as ``None`` so ``summary.json`` stays valid JSON.
 
 from __future__ import annotations
 
+import functools
 import math
 from array import array
 from collections.abc import Callable, Mapping
@@ -84,11 +85,10 @@ class MetricsAccumulator:
     def _handler(self, topic: str) -> Callable[[int, Mapping[str, Any]], None]:
         """The handler of ``topic`` (with or without the leading ``/``), cached; a no-op for other topics."""
         name = topic.lstrip("/")
+        handler: Callable[[int, Mapping[str, Any]], None]
         if name.startswith("vehicle/") and name.endswith("/status"):
             i = int(name.split("/")[1])  # raises (uncached) on a malformed vehicle topic
-
-            def handler(t_ns: int, p: Mapping[str, Any]) -> None:
-                self._on_status(t_ns, i, p)
+            handler = functools.partial(self._on_vehicle_status, i)
         else:
             handler = self._handlers.get(name, _ignore)
         self._handlers[topic] = handler
@@ -144,7 +144,7 @@ class MetricsAccumulator:
         self.contact_losses = int(p["contact_losses"])
         self.last_tick_ns = t_ns
 
-    def _on_status(self, t_ns: int, i: int, p: Mapping[str, Any]) -> None:
+    def _on_vehicle_status(self, i: int, t_ns: int, p: Mapping[str, Any]) -> None:
         if self._f_true is None:
             return
         if i >= self.n:
