@@ -24,6 +24,7 @@ from typing import Any, BinaryIO
 
 import msgspec
 import numpy as np
+from mcap._chunk_builder import ChunkBuilder
 from mcap.records import Message, MessageIndex, Statistics
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -221,9 +222,6 @@ class _Channel:
         self.seq = 0
 
 
-_CHUNK_BUILDER_STATE = ("record_writer", "message_indices", "num_messages", "message_start_time", "message_end_time")
-
-
 class _Writer(Writer):
     """mcap's :class:`~mcap.writer.Writer` with a cheaper ``add_message``: the same Message record (mcap's
     ``Message.write``), message index entry and statistics, so the same file byte for byte, without the base
@@ -234,9 +232,9 @@ class _Writer(Writer):
     def __init__(self, output: BinaryIO, chunk_size: int, compression: CompressionType) -> None:
         super().__init__(output, chunk_size=chunk_size, compression=compression)
         cb, st = getattr(self, "_Writer__chunk_builder", None), getattr(self, "_Writer__statistics", None)
-        known = (all(hasattr(cb, a) for a in _CHUNK_BUILDER_STATE) and isinstance(st, Statistics)
+        known = (isinstance(cb, ChunkBuilder) and isinstance(st, Statistics)
                  and hasattr(self, "_Writer__finalize_chunk") and hasattr(self, "_Writer__chunk_size"))
-        self._cb: Any = cb if known else None  # mcap's (private) ChunkBuilder
+        self._cb: ChunkBuilder | None = cb if known else None
         self._st: Statistics | None = st if known else None
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
