@@ -24,8 +24,6 @@ from typing import Any, BinaryIO
 
 import msgspec
 import numpy as np
-from mcap._chunk_builder import ChunkBuilder
-from mcap.records import Message, MessageIndex, Statistics
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -122,7 +120,7 @@ class McapRecorder:
     def open(self) -> McapRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._w = _Writer(self._f, chunk_size=self._chunk_size, compression=self._compression)
+        self._w = Writer(self._f, chunk_size=self._chunk_size, compression=self._compression)
         self._w.start(profile="", library="qmhil")
         for name, data in self._metadata.items():
             self._w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
@@ -220,48 +218,6 @@ class _Channel:
         self.id = cid
         self.stamp = stamp
         self.seq = 0
-
-
-class _Writer(Writer):
-    """mcap's :class:`~mcap.writer.Writer` with a cheaper ``add_message``: the same Message record (mcap's
-    ``Message.write``), message index entry and statistics, so the same file byte for byte, without the base
-    method's keyword-built record, ``min``/``max`` calls and chunk-builder call. It updates the base class's
-    private chunk builder and statistics; where those are not what it expects (another mcap version), the
-    base class's ``add_message`` does the work."""
-
-    def __init__(self, output: BinaryIO, chunk_size: int, compression: CompressionType) -> None:
-        super().__init__(output, chunk_size=chunk_size, compression=compression)
-        cb, st = getattr(self, "_Writer__chunk_builder", None), getattr(self, "_Writer__statistics", None)
-        known = (isinstance(cb, ChunkBuilder) and isinstance(st, Statistics)
-                 and hasattr(self, "_Writer__finalize_chunk") and hasattr(self, "_Writer__chunk_size"))
-        self._cb: ChunkBuilder | None = cb if known else None
-        self._st: Statistics | None = st if known else None
-
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
-                    sequence: int = 0) -> None:
-        cb, st = self._cb, self._st
-        if cb is None or st is None:
-            super().add_message(channel_id, log_time, data, publish_time, sequence)
-            return
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        rw = cb.record_writer
-        index = cb.message_indices.get(channel_id)
-        if index is None:
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id, [])
-        index.records.append((log_time, rw.count))
-        cb.num_messages += 1
-        Message(channel_id, log_time, data, publish_time, sequence).write(rw)
-        if rw.count > self._Writer__chunk_size:  # type: ignore[attr-defined]
-            self._Writer__finalize_chunk()  # type: ignore[attr-defined]
 
 
 def _plain(x: Any) -> Any:

@@ -102,36 +102,3 @@ def test_sequence_numbers_count_per_channel_and_times_are_kept(tmp_path):
         assert [r[1:4] for r in rows] == [(k, 10 * k + pub, 10 * k + log) for k in range(5)]
         assert [r[4] for r in rows] == [
             (b'{"t_ns":%d,"k":%d}' % (10 * k + pub, k) if stamp else b'{"k":%d}' % k) for k in range(5)]
-
-
-def _record(path: Path, compression: str) -> bytes:
-    with McapRecorder(path, {"run": {"k": 1}}, chunk_size=2000, flush_period_ns=50, compression=compression) as rec:
-        rec.register("raw", TopicSpec("raw", {"type": "object"}, stamp=False))
-        for k in range(400):
-            rec.write(f"t{k % 7}", 3 * k, {"k": k, "x": [k * 0.5, None]}, log_time_ns=3 * k - (k % 3))
-            if k % 5 == 0:
-                rec.write_raw("raw", b'{"k":%d}' % k, k, 3 * k)
-            if k == 200:
-                rec.add_metadata("late", {"k": k})
-    return path.read_bytes()
-
-
-@pytest.mark.parametrize("compression", ["zstd", "none"])
-def test_the_file_is_byte_for_byte_what_mcaps_writer_writes(tmp_path, monkeypatch, compression):
-    import mcap.writer
-
-    import qmhil.recording.writer as writer
-
-    ours = _record(tmp_path / "ours.mcap", compression)
-
-    class Fallback(writer._Writer):  # our add_message's guard: the base class's add_message does the work
-        def __init__(self, *a, **k):
-            super().__init__(*a, **k)
-            self._cb = None
-
-    monkeypatch.setattr(writer, "_Writer", Fallback)
-    fallback = _record(tmp_path / "fallback.mcap", compression)
-    monkeypatch.setattr(writer, "_Writer", mcap.writer.Writer)
-    assert ours == _record(tmp_path / "mcap.mcap", compression) == fallback
-    with open(tmp_path / "ours.mcap", "rb") as f:
-        assert sum(1 for _ in make_reader(f).iter_messages()) == 400 + 80
