@@ -128,6 +128,27 @@ _CUSTOM_MODE = {
     NavState.OFFBOARD: custom_mode(Px4MainMode.OFFBOARD),
     NavState.TERMINATION: custom_mode(Px4MainMode.AUTO, Px4AutoSubMode.LOITER),
 }
+
+
+def _base_mode_flags(nav: NavState) -> int:
+    """HEARTBEAT base_mode of ``nav`` while disarmed (armed adds MAV_MODE_FLAG_SAFETY_ARMED)."""
+    flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if nav == NavState.MANUAL:
+        flags |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    elif nav in (NavState.STAB, NavState.ALTCTL, NavState.ACRO):
+        flags |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+    elif nav == NavState.POSCTL:
+        flags |= (
+            M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | M.MAV_MODE_FLAG_GUIDED_ENABLED
+        )
+    else:
+        flags |= M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+    return flags
+
+
+_BASE_MODE = {nav: _base_mode_flags(nav) for nav in NavState}
 _LAND_LIKE = frozenset({NavState.LAND, NavState.RTL})
 _MANUAL_ONLY = frozenset({NavState.MANUAL, NavState.STAB, NavState.ACRO})
 
@@ -379,18 +400,22 @@ class Px4Mock:
         self.failsafe: str | None = None
         self._now_ns = 0
         self._estimate: VehicleEstimate | None = None
-        self._nav: tuple[int, Vec, Vec] | None = None  # (t_ns, p̂, v̂) of the position estimator
+        self._nav: tuple[int, float, float, float, float, float, float] | None = None
+        """(t_ns, p̂ north, east, down, v̂ north, east, down) of the position estimator."""
         self._ctrl_params = cfg.controller
         self._hold_params = cfg.hold
         K.load_kernels()
         self._mem = np.zeros(K.M_SIZE)
         """Flight-core memory (rate integrator, derivative filter, saturation flag; see firmware_mocks.core._kernel)."""
         self._apply_params()
+        self._n_rotors = geom.n_rotors
         self._kout = np.zeros(K.out_size(geom.n_rotors))
         self._rate_sp: tuple[float, float, float] | None = None
         """Body-rate setpoint of the last control step (None: no control step since the core was reset)."""
         self._active_sp: _Setpoint | None = None
         self._next_control_ns: int | None = None
+        self._period_ns = int(round(_NS / cfg.control_rate_hz))
+        """Control period (ns) at ``control_rate_hz``."""
         self._actuators = ActuatorControls(0, (0.0,) * geom.n_rotors, False, self._base_mode())
 
         self._sp_last_ns: int | None = None
@@ -480,7 +505,7 @@ class Px4Mock:
         if vehicle_state is not None:
             self.on_vehicle_state(vehicle_state)
         self._now_ns = max(self._now_ns, now_ns)
-        period = int(round(_NS / self.config.control_rate_hz))
+        period = self._period_ns
         if self._next_control_ns is None:
             self._next_control_ns = now_ns
         if now_ns - self._next_control_ns > 50 * period:
@@ -967,9 +992,10 @@ class Px4Mock:
         hover = self._hold_params.hover_thrust_norm
         if e is None:
             return
-        vz = abs(float(e.v_WB[2]))
-        still = vz < 0.25 and quat.norm(e.v_WB[:2]) < 0.5
-        still = still and quat.norm(e.omega_B) < 0.5
+        vx, vy, vz = e.v_WB.tolist()
+        vz = abs(vz)
+        wx, wy, wz = e.omega_B.tolist()
+        still = vz < 0.25 and math.sqrt(vx * vx + vy * vy) < 0.5 and math.sqrt(wx * wx + wy * wy + wz * wz) < 0.5
         # Ground contact: low thrust without falling, or (Land) commanding a descent that does not happen.
         descent_blocked = self.nav_state in _LAND_LIKE and vz < 0.1
         contact = still and (thrust < 0.6 * hover or descent_blocked)
@@ -997,7 +1023,7 @@ class Px4Mock:
     # ------------------------------------------------------------------ control
     def _control_step(self, t_ns: int, dt_s: float) -> None:
         e = self._estimate
-        n = self._ctrl_params.geometry.n_rotors
+        n = self._n_rotors
         if not self.armed or self.nav_state == NavState.TERMINATION or e is None:
             _reset_core(self._mem)
             self._rate_sp = None
@@ -1045,23 +1071,7 @@ class Px4Mock:
         return _Setpoint(t_ns, mask | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE, thrust, q_sp=q_sp)
 
     def _base_mode(self) -> int:
-        flags = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        nav = self.nav_state
-        if nav == NavState.MANUAL:
-            flags |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        elif nav in (NavState.STAB, NavState.ALTCTL, NavState.ACRO):
-            flags |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-        elif nav == NavState.POSCTL:
-            flags |= (
-                M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-                | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-                | M.MAV_MODE_FLAG_GUIDED_ENABLED
-            )
-        else:
-            flags |= M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
-        if self.armed:
-            flags |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        return flags
+        return _BASE_MODE[self.nav_state] | (M.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
 
     # ------------------------------------------------------------------ telemetry
     def _emit_telemetry(self, now_ns: int) -> None:
@@ -1187,14 +1197,14 @@ class Px4Mock:
             t_ns = int(msg.time_usec) * 1000
             q0, q1, q2, q3 = msg.attitude_quaternion
             q_l = [float(q0), float(q1), float(q2), float(q3)]
-            p_l = self._ned_from_geodetic_floats(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+            p_l = self._ned_from_geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
             v_l = [float(msg.vx) * 0.01, float(msg.vy) * 0.01, float(msg.vz) * 0.01]
             prev = self._estimate
             accel = (prev.accel_B if prev is not None else
                      np.array([float(msg.xacc), float(msg.yacc), float(msg.zacc)]) * (_G / 1000.0))
             q = np.array(q_l)
             if all(map(math.isfinite, q_l)) and all(map(math.isfinite, p_l)) and all(map(math.isfinite, v_l)):
-                p, v = self._fuse_position_floats(t_ns, q_l, p_l, v_l, accel.tolist())
+                p, v = self._fuse_position(t_ns, q_l, p_l, v_l, accel.tolist())
             else:
                 p, v = np.array(p_l), np.array(v_l)
             self._estimate = VehicleEstimate(
@@ -1219,40 +1229,18 @@ class Px4Mock:
         elif mid == M.MAVLINK_MSG_ID_HIL_GPS:
             pass  # the mock's estimator is HIL_STATE_QUATERNION (ground truth); GPS is accepted and unused
 
-    def _fuse_position(self, t_ns: int, q: Vec, p_fix: Vec, v_fix: Vec, accel_B: Vec) -> tuple[Vec, Vec]:
-        """Complementary filter: propagate (p̂, v̂) with R(q)·f_B + g, pull toward the quantised fixes."""
+    def _fuse_position(self, t_ns: int, q: list[float], p_fix: list[float], v_fix: list[float],
+                       accel_B: list[float]) -> tuple[Vec, Vec]:
+        """Complementary filter: propagate (p̂, v̂) with R(q)·f_B + g, pull toward the quantised fixes
+        (Python floats in; the estimate's arrays out)."""
         tau = self.config.nav_filter_tau_s
         nav = self._nav
         dt = (t_ns - nav[0]) * 1e-9 if nav is not None else -1.0
         if tau <= 0.0 or nav is None or not 0.0 < dt <= 0.1:  # first fix, a gap or time going back: reset
-            self._nav = (t_ns, p_fix.copy(), v_fix.copy())
-            return p_fix, v_fix
-        _, p_hat, v_hat = nav
-        a_W = quat.to_rotation_matrix(quat.normalize(q)) @ accel_B + np.array([0.0, 0.0, _G])
-        if not np.isfinite(a_W).all():
-            a_W = np.zeros(3)
-        p_hat = p_hat + v_hat * dt + 0.5 * a_W * dt * dt
-        v_hat = v_hat + a_W * dt
-        k = min(1.0, dt / tau)
-        e_p = p_fix - p_hat
-        p_hat = p_hat + k * e_p
-        v_hat = v_hat + k * (v_fix - v_hat) + (k * k / dt) * 0.25 * e_p
-        self._nav = (t_ns, p_hat, v_hat)
-        return p_hat.copy(), v_hat.copy()
-
-    def _fuse_position_floats(self, t_ns: int, q: list[float], p_fix: list[float], v_fix: list[float],
-                              accel_B: list[float]) -> tuple[Vec, Vec]:
-        """:meth:`_fuse_position` on Python floats (the same formulas; the estimator state stays arrays)."""
-        tau = self.config.nav_filter_tau_s
-        nav = self._nav
-        dt = (t_ns - nav[0]) * 1e-9 if nav is not None else -1.0
-        if tau <= 0.0 or nav is None or not 0.0 < dt <= 0.1:  # first fix, a gap or time going back: reset
-            p0, v0 = np.array(p_fix), np.array(v_fix)
-            self._nav = (t_ns, p0.copy(), v0.copy())
-            return p0, v0
-        _, p_arr, v_arr = nav
-        p0, p1, p2 = p_arr.tolist()
-        v0, v1, v2 = v_arr.tolist()
+            (f0, f1, f2), (g0, g1, g2) = p_fix, v_fix
+            self._nav = (t_ns, f0, f1, f2, g0, g1, g2)
+            return np.array(p_fix), np.array(v_fix)
+        _, p0, p1, p2, v0, v1, v2 = nav
         w, x, y, z = q
         n = math.sqrt(w * w + x * x + y * y + z * z)
         if not math.isfinite(n) or n < 1e-12:
@@ -1280,11 +1268,10 @@ class Px4Mock:
         v0 = v0 + k * (g0 - v0) + gain * e0
         v1 = v1 + k * (g1 - v1) + gain * e1
         v2 = v2 + k * (g2 - v2) + gain * e2
-        p_new, v_new = np.array((p0, p1, p2)), np.array((v0, v1, v2))
-        self._nav = (t_ns, p_new, v_new)
-        return p_new.copy(), v_new.copy()
+        self._nav = (t_ns, p0, p1, p2, v0, v1, v2)
+        return np.array((p0, p1, p2)), np.array((v0, v1, v2))
 
-    def _ned_from_geodetic_floats(self, lat_deg: float, lon_deg: float, alt_m: float) -> list[float]:
+    def _ned_from_geodetic(self, lat_deg: float, lon_deg: float, alt_m: float) -> list[float]:
         c = self.config
         d_lat = math.radians(lat_deg - c.home_lat_deg)
         d_lon = math.radians(lon_deg - c.home_lon_deg)
@@ -1296,14 +1283,6 @@ class Px4Mock:
         frame = self._sim_codec.pack(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, time_usec * 1000, time_usec,
                                      a.controls16(), a.base_mode, flags)
         self._out.append((self.config.sim_endpoint, frame))
-
-    def _ned_from_geodetic(self, lat_deg: float, lon_deg: float, alt_m: float) -> Vec:
-        c = self.config
-        d_lat = math.radians(lat_deg - c.home_lat_deg)
-        d_lon = math.radians(lon_deg - c.home_lon_deg)
-        north = d_lat * _EARTH_R
-        east = d_lon * _EARTH_R * math.cos(math.radians(c.home_lat_deg))
-        return np.array([north, east, -(alt_m - c.home_alt_m)])
 
 
 # ------------------------------------------------------------------------------------------ helpers

@@ -34,9 +34,10 @@ _GCS_LOCAL_BASE = 18570
 
 
 def mock_config(sc: Scenario, instance: int, *,
-                bench_rate_integrator: tuple[float, float, float] | None = None) -> Px4MockConfig:
+                bench_rate_integrator: tuple[float, float, float] | None = None, gcs: bool = True) -> Px4MockConfig:
     """The mock for vehicle ``instance``: gains and geometry from the scenario, failsafe parameters set;
-    ``bench_rate_integrator`` as :class:`~firmware_mocks.px4.Px4MockConfig`'s (see :func:`bench_trim`)."""
+    ``bench_rate_integrator`` as :class:`~firmware_mocks.px4.Px4MockConfig`'s (see :func:`bench_trim`).
+    MAVLink links ``api`` and (if ``gcs``) ``gcs``: without a GCS link the mock composes no GCS telemetry."""
     v = sc.vehicles[instance]
     mass = v.base_mass_kg + sum(link.mass_kg for link in v.links)
     params: dict[str, float | int] = {
@@ -45,7 +46,8 @@ def mock_config(sc: Scenario, instance: int, *,
     }
     return Px4MockConfig(sysid=instance + 1, compid=1, controller=autopilot_params(sc, instance),
                          control_rate_hz=sc.rates.autopilot_hz, mass_kg=mass, params=params,
-                         endpoints=("api", "gcs"), bench_rate_integrator=bench_rate_integrator)  # fmt: skip
+                         endpoints=("api", "gcs") if gcs else ("api",),
+                         bench_rate_integrator=bench_rate_integrator)  # fmt: skip
 
 
 def bench_trim(sc: Scenario, instance: int, plant: Plant | None = None, ps: PlantState | None = None
@@ -71,7 +73,7 @@ def main(scenario: Scenario, instance: int, *, gcs: bool = False) -> int:
         raise ConfigError(f"--instance {instance}: the scenario has {len(sc.vehicles)} vehicles")
     net = sc.network
     name = f"px4-mock {instance}"
-    mock = Px4Mock(mock_config(sc, instance, bench_rate_integrator=bench_trim(sc, instance)))
+    mock = Px4Mock(mock_config(sc, instance, bench_rate_integrator=bench_trim(sc, instance), gcs=gcs))
     api = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     api.bind((net.host, net.mavlink_autopilot_port_base + instance))
     api.setblocking(False)
@@ -109,41 +111,52 @@ def main(scenario: Scenario, instance: int, *, gcs: bool = False) -> int:
 def _loop(mock: Px4Mock, sim: socket.socket, api: socket.socket, api_remote: tuple[str, int],
           gcs: socket.socket | None, gcs_remote: tuple[str, int], stop: threading.Event, stats: dict[str, Any],
           name: str) -> int:
-    socks: list[socket.socket] = [sim, api] + ([gcs] if gcs is not None else [])
+    """Serve the sockets until stopped. Per wake-up: MAVLink datagrams first (a setpoint that arrived with the
+    next HIL_SENSOR is in force for that step), then the simulator's bytes, then everything the mock queued."""
+    udp = [(s.fileno(), s, ep) for s, ep in ((api, "api"), (gcs, "gcs")) if s is not None]
+    sim_fd = sim.fileno()
+    poller = select.poll()
+    for fd in (sim_fd, *(u[0] for u in udp)):
+        poller.register(fd, select.POLLIN)
     wall0: float | None = None
+    counters = mock.counters
     while not stop.is_set():
-        readable, _, _ = select.select(socks, [], [], 0.2)
-        now_ns = mock.estimate.t_ns if mock.estimate is not None else 0
-        # MAVLink first: a setpoint that arrived with the next HIL_SENSOR is in force for that step
-        for s in sorted(readable, key=lambda r: r is sim):
-            if s is sim:
+        ready = [fd for fd, _ in poller.poll(200)]  # any event (also POLLHUP/POLLERR): the recv says what
+        sim_ready = sim_fd in ready
+        e = mock.estimate
+        now_ns = e.t_ns if e is not None else 0
+        for fd, s, ep in udp:
+            if fd not in ready:
+                continue
+            # With simulator bytes waiting, drain the socket (every datagram so far goes before the HIL step);
+            # otherwise one datagram per wake-up: the next poll reports the rest, and no recv ends in EAGAIN.
+            for _ in range(64 if sim_ready else 1):
                 try:
-                    data = sim.recv(65536)
-                except ConnectionResetError:
-                    data = b""  # the simulator closed with our last reply unread: it ended the session too
-                except OSError as e:
-                    log(name, f"simulator connection lost: {e}")
-                    return 3
-                if not data:  # the simulator ended the session (as PX4 SITL, the autopilot stops too)
-                    log(name, "simulator closed the connection: stopping")
-                    return 0
-                before = mock.counters.sim_messages
-                mock.receive_sim(data)
-                if mock.counters.sim_messages != before:
-                    if wall0 is None:
-                        wall0 = time.monotonic()
-                    stats["hil_steps"] += 1
-            else:
-                ep = "api" if s is api else "gcs"
-                for _ in range(64):
-                    try:
-                        d, _addr = s.recvfrom(65535)
-                    except (BlockingIOError, ConnectionRefusedError):
-                        break
-                    stats["udp_in"] += 1
-                    mock.receive(d, now_ns, ep)
-        for ev in mock.drain_events():
-            log(name, f"t={ev.t_ns * 1e-9:.3f} {ev.kind}: {ev.text}")
+                    d, _addr = s.recvfrom(65535)
+                except (BlockingIOError, ConnectionRefusedError):
+                    break
+                stats["udp_in"] += 1
+                mock.receive(d, now_ns, ep)
+        if sim_ready:
+            try:
+                data = sim.recv(65536)
+            except ConnectionResetError:
+                data = b""  # the simulator closed with our last reply unread: it ended the session too
+            except OSError as err:
+                log(name, f"simulator connection lost: {err}")
+                return 3
+            if not data:  # the simulator ended the session (as PX4 SITL, the autopilot stops too)
+                log(name, "simulator closed the connection: stopping")
+                return 0
+            before = counters.sim_messages
+            mock.receive_sim(data)
+            if counters.sim_messages != before:
+                if wall0 is None:
+                    wall0 = time.monotonic()
+                stats["hil_steps"] += 1
+        if mock.events:
+            for ev in mock.drain_events():
+                log(name, f"t={ev.t_ns * 1e-9:.3f} {ev.kind}: {ev.text}")
         for ep, d in mock.outbox():
             try:
                 if ep == "sim":
@@ -159,9 +172,9 @@ def _loop(mock: Px4Mock, sim: socket.socket, api: socket.socket, api_remote: tup
                 if ep == "sim":  # the simulator ended the session while our reply was in flight
                     log(name, "simulator closed the connection: stopping")
                     return 0
-            except OSError as e:
+            except OSError as err:
                 if ep == "sim":
-                    log(name, f"simulator connection lost: {e}")
+                    log(name, f"simulator connection lost: {err}")
                     return 3
     if wall0 is not None:
         stats["hil_hz_wall"] = stats["hil_steps"] / max(time.monotonic() - wall0, 1e-9)
