@@ -337,8 +337,11 @@ def _reset_core(mem: Vec, integrator: Any = None) -> None:
 
 
 # ------------------------------------------------------------------------------------------ setpoints
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Setpoint:
+    """An attitude or rate setpoint (never changed once made: not frozen only because a frozen dataclass
+    costs a microsecond more to build, once per setpoint)."""
+
     t_ns: int
     type_mask: int
     thrust_norm: float
@@ -1078,19 +1081,22 @@ class Px4Mock:
         for name, link in self._links.items():
             if link.earliest_due_ns is not None and now_ns < link.earliest_due_ns:
                 continue  # nothing due on this link (the pass below would skip every stream)
+            earliest: int | None = None
+            next_due = link.next_due_ns
             for mid, interval in link.intervals_us.items():
                 if interval <= 0:
                     continue
-                due = link.next_due_ns.get(mid, now_ns)
-                if now_ns < due:
-                    continue
-                fields = self._message_fields(mid, now_ns)
-                step = interval * 1000
-                link.next_due_ns[mid] = due + step if due + step > now_ns else now_ns + step
-                if fields is not None:
-                    self._out.append((name, link.codec.pack(mid, now_ns, *fields)))
-            due_times = [link.next_due_ns[mid] for mid, interval in link.intervals_us.items() if interval > 0]
-            link.earliest_due_ns = min(due_times) if due_times else None
+                due = next_due.get(mid, now_ns)
+                if now_ns >= due:
+                    fields = self._message_fields(mid, now_ns)
+                    step = interval * 1000
+                    due = due + step if due + step > now_ns else now_ns + step
+                    next_due[mid] = due
+                    if fields is not None:
+                        self._out.append((name, link.codec.pack(mid, now_ns, *fields)))
+                if earliest is None or due < earliest:
+                    earliest = due
+            link.earliest_due_ns = earliest
 
     def _message_fields(self, mid: int, now_ns: int) -> tuple[Any, ...] | None:
         """The ``<name>_encode`` arguments of message ``mid`` now, or None if it cannot be sent."""
@@ -1203,7 +1209,7 @@ class Px4Mock:
             accel = (prev.accel_B if prev is not None else
                      np.array([float(msg.xacc), float(msg.yacc), float(msg.zacc)]) * (_G / 1000.0))
             q = np.array(q_l)
-            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, p_l)) and all(map(math.isfinite, v_l)):
+            if all(map(math.isfinite, q_l + p_l + v_l)):
                 p, v = self._fuse_position(t_ns, q_l, p_l, v_l, accel.tolist())
             else:
                 p, v = np.array(p_l), np.array(v_l)
