@@ -1198,13 +1198,14 @@ class Px4Mock:
 
     # ------------------------------------------------------------------ simulator side
     def _handle_sim(self, msg: Any, now_ns: int | None) -> None:
+        """One decoded simulator message (its fields as the wire's struct decode gives them: float32 fields
+        are Python floats, integer fields ints)."""
         mid = msg.get_msgId()
         if mid == M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-            t_ns = int(msg.time_usec) * 1000
-            q0, q1, q2, q3 = msg.attitude_quaternion
-            q_l = [float(q0), float(q1), float(q2), float(q3)]
+            t_ns = msg.time_usec * 1000
+            q_l = list(msg.attitude_quaternion)
             p_l = self._ned_from_geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-            v_l = [float(msg.vx) * 0.01, float(msg.vy) * 0.01, float(msg.vz) * 0.01]
+            v_l = [msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01]
             prev = self._estimate
             accel = (prev.accel_B if prev is not None else
                      np.array([float(msg.xacc), float(msg.yacc), float(msg.zacc)]) * (_G / 1000.0))
@@ -1213,16 +1214,15 @@ class Px4Mock:
                 p, v = self._fuse_position(t_ns, q_l, p_l, v_l, accel.tolist())
             else:
                 p, v = np.array(p_l), np.array(v_l)
-            self._estimate = VehicleEstimate(
-                t_ns, q, np.array([float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)]), p, v, accel
-            )
+            omega = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+            self._estimate = VehicleEstimate(t_ns, q, omega, p, v, accel)
         elif mid == M.MAVLINK_MSG_ID_HIL_SENSOR:
-            t_ns = int(msg.time_usec) * 1000
+            t_ns = msg.time_usec * 1000
             e = self._estimate
             if e is not None:
-                updated = int(msg.fields_updated)
-                gyro = (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro))
-                acc = (float(msg.xacc), float(msg.yacc), float(msg.zacc))
+                updated = msg.fields_updated
+                gyro = (msg.xgyro, msg.ygyro, msg.zgyro)
+                acc = (msg.xacc, msg.yacc, msg.zacc)
                 if ((not updated & 0x38 or all(map(math.isfinite, gyro)))
                         and (not updated & 0x07 or all(map(math.isfinite, acc)))
                         and (updated & 0x38 or np.isfinite(e.omega_B).all())
@@ -1231,7 +1231,7 @@ class Px4Mock:
                     accel_B = np.array(acc) if updated & 0x07 else e.accel_B
                     self._estimate = VehicleEstimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel_B)
             self.tick(t_ns if now_ns is None else int(now_ns))
-            self._send_actuators(int(msg.time_usec))
+            self._send_actuators(msg.time_usec)
         elif mid == M.MAVLINK_MSG_ID_HIL_GPS:
             pass  # the mock's estimator is HIL_STATE_QUATERNION (ground truth); GPS is accepted and unused
 
