@@ -92,6 +92,8 @@ Vec = NDArray[np.float64]
 
 _NS = 1_000_000_000
 _G = 9.81
+_ACCEL_MAX = 1e4
+"""m/s²: a specific force beyond this (≈ 1000 g, far past any IMU's range) is not propagated by the position filter."""
 _EARTH_R = 6_378_137.0
 _SP_MAX_GAP_NS = 500_000_000  # ≥ 2 Hz proof of life
 _FORCE_MAGIC = 21196
@@ -279,6 +281,8 @@ class MockCounters:
     control_steps: int = 0
     control_overruns: int = 0
     sim_messages: int = 0
+    sim_refused: int = 0
+    """Simulator messages refused (a HIL_STATE_QUATERNION whose attitude is a zero quaternion): never estimated."""
     rejections: dict[str, int] = field(default_factory=dict)
     notes: dict[str, int] = field(default_factory=dict)
     """Accepted-but-noteworthy setpoints (e.g. thrust_body requested but not readable)."""
@@ -1204,6 +1208,9 @@ class Px4Mock:
         if mid == M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
             t_ns = msg.time_usec * 1000
             q_l = list(msg.attitude_quaternion)
+            if math.fsum(x * x for x in q_l) < 1e-24:  # no attitude at all (NaN compares false: handled below)
+                self.counters.sim_refused += 1
+                return
             p_l = self._ned_from_geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
             v_l = [msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01]
             prev = self._estimate
@@ -1257,8 +1264,8 @@ class Px4Mock:
         aw0 = (1 - 2 * (y * y + z * z)) * a0 + 2 * (x * y - w * z) * a1 + 2 * (x * z + w * y) * a2
         aw1 = 2 * (x * y + w * z) * a0 + (1 - 2 * (x * x + z * z)) * a1 + 2 * (y * z - w * x) * a2
         aw2 = 2 * (x * z - w * y) * a0 + 2 * (y * z + w * x) * a1 + (1 - 2 * (x * x + y * y)) * a2 + _G
-        if not (math.isfinite(aw0) and math.isfinite(aw1) and math.isfinite(aw2)):
-            aw0 = aw1 = aw2 = 0.0
+        if not (abs(aw0) < _ACCEL_MAX and abs(aw1) < _ACCEL_MAX and abs(aw2) < _ACCEL_MAX):  # NaN too
+            aw0 = aw1 = aw2 = 0.0  # no specific force worth propagating: hold the velocity
         p0 = p0 + v0 * dt + 0.5 * aw0 * dt * dt
         p1 = p1 + v1 * dt + 0.5 * aw1 * dt * dt
         p2 = p2 + v2 * dt + 0.5 * aw2 * dt * dt

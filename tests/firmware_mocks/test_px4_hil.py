@@ -174,3 +174,27 @@ def test_bench_rate_integrator_arms_trimmed() -> None:
     assert np.max(np.abs(d_up)) > 0.02  # the trim moves the rotors apart...
     assert np.all(np.sign(d_up) == -np.sign(d_down))  # ...as a moment: opposite trims, opposite split
     assert np.all(d_up[[0, 2]] * d_up[[1, 3]] < 0)  # front pair against back pair (PX4 quad-x order)
+
+
+def test_absurd_simulator_states_are_refused_not_fatal() -> None:
+    """A zero attitude quaternion in HIL_STATE_QUATERNION is refused (counted, the estimate kept), and a
+    specific force far beyond any IMU's range is not integrated into the position estimate: the mock keeps
+    answering the lockstep and its telemetry stays packable."""
+    body = RigidBodyQuad()
+    mock = Px4Mock(Px4MockConfig(controller=ControllerParams(geometry=body.geometry)))
+    sim = MavCodec(1, 51)
+    for k in range(1, 51):
+        t = k * DT_NS
+        msgs = body.hil_messages(sim.mav, t)
+        if 20 <= k < 25:
+            msgs[0].attitude_quaternion = [0.0, 0.0, 0.0, 0.0]
+        if 30 <= k < 35:
+            msgs[1].xacc = msgs[1].yacc = msgs[1].zacc = 3.0e38  # HIL_SENSOR at float32's edge
+        for msg in msgs:
+            mock.receive_sim(sim.encode(msg, t))
+        mock.tick(t)
+    assert len(_actuator_msgs(mock, sim)) == 50
+    assert mock.counters.sim_refused == 5
+    est = mock.estimate
+    assert est is not None and np.isfinite(est.p_WB).all() and np.isfinite(est.v_WB).all()
+    assert abs(np.linalg.norm(est.q_WB) - 1.0) < 1e-6
