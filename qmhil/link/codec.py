@@ -14,8 +14,10 @@ one pymavlink would produce, byte for byte (MAVLink 2 trailing-zero truncation, 
 signing). A codec built with ``lean=True`` decodes the frames of messages without ``char`` fields
 (unsigned codecs only) into :class:`LeanMessage` objects: the same attribute names and the accessors
 the consumers call (``get_msgId``, ``get_type``, ``get_srcSystem``, ``get_srcComponent``, ``get_seq``,
-``get_msgbuf``, ``to_dict``); everything else goes through pymavlink. Messages with ``char`` fields
-(params, STATUSTEXT) always take pymavlink's path.
+``get_msgbuf``, ``to_dict``); everything else goes through pymavlink. :meth:`MavCodec.pack_message` also
+returns the sent message, for a tap: on a lean codec a :class:`LeanMessage` of the frame holding the fields as
+given (as pymavlink's encoder keeps them). Messages with ``char`` fields (params, STATUSTEXT) always take
+pymavlink's path.
 
 Signing (MAVLink 2, :class:`SigningConfig`): outgoing frames are signed; incoming frames must carry a
 valid signature with a fresh timestamp, except the message ids in ``allow_unsigned_msgids`` (PX4:
@@ -215,6 +217,16 @@ class MavCodec:
         mav.seq = (mav.seq + 1) % 256
         return buf
 
+    def pack_message(self, msgid: int, now_ns: int, *fields: Any) -> tuple[bytes, Any]:
+        """:meth:`pack`, and the message sent, for a tap: on a lean codec, a :class:`LeanMessage` of the frame
+        holding ``fields`` as given (as pymavlink's ``<name>_encode`` keeps them); otherwise pymavlink's object."""
+        spec = _lean_spec(msgid)
+        if spec is None or not self.lean:
+            msg = getattr(self.mav, spec_encoder_name(msgid))(*fields)
+            return self.encode(msg, now_ns), msg
+        frame = self.pack(msgid, now_ns, *fields)
+        return frame, spec.message(frame, *fields)
+
     def decode_datagram(self, data: bytes) -> list[Any]:
         """All valid messages in one datagram, in order. Never raises; bad frames are counted.
 
@@ -361,6 +373,8 @@ class _LeanSpec:
     """Fields in ``<name>_encode`` order (with its defaults) → the full payload, pymavlink's wire order."""
     build: Callable[[bytes, tuple[Any, ...]], LeanMessage]
     """(frame, unpacked payload) → LeanMessage."""
+    message: Callable[..., LeanMessage]
+    """(frame, fields as ``pack`` takes them) → LeanMessage holding those values, as pymavlink's encoder does."""
 
 
 def spec_encoder_name(msgid: int) -> str:
@@ -401,14 +415,17 @@ def _lean_spec(msgid: int) -> _LeanSpec | None:
             wire.append(f"f{k}")
             sets.append(f"    m.{name} = t[{pos}]")
             pos += 1
+    given = "".join(f"    m.{name} = f{k}\n" for k, name in enumerate(cls.fieldnames))
     src = (f"def pack({', '.join(params)}):\n    return _S.pack({', '.join(wire)})\n"
-           "def build(frame, t):\n    m = _new(_cls)\n    m._frame = frame\n" + "\n".join(sets) + "\n    return m\n")
+           "def build(frame, t):\n    m = _new(_cls)\n    m._frame = frame\n" + "\n".join(sets) + "\n    return m\n"
+           f"def message(frame, {', '.join(params)}):\n    m = _new(_cls)\n    m._frame = frame\n{given}    return m\n")
     lean_cls = type(f"Lean{cls.__name__[len('MAVLink_'):]}", (LeanMessage,),
                     {"__slots__": tuple(cls.fieldnames), "msg_id": msgid, "msgname": cls.msgname,
                      "fieldnames": list(cls.fieldnames)})
     ns["_cls"] = lean_cls
     exec(compile(src, f"<lean codec {cls.msgname}>", "exec"), ns)  # noqa: S102 - generated from the dialect
-    return _LeanSpec(bytes([cls.crc_extra]), cls.unpacker.size, cls.unpacker.unpack, ns["pack"], ns["build"])
+    return _LeanSpec(bytes([cls.crc_extra]), cls.unpacker.size, cls.unpacker.unpack, ns["pack"], ns["build"],
+                     ns["message"])
 
 
 def complete_frames_prefix(buf: bytes) -> int:

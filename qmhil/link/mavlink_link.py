@@ -27,8 +27,11 @@ offset and round trip, codec error counts.
 
 Tap: an optional ``tap(direction, msg, now_ns)`` (:data:`Tap`) sees every message the link puts on the
 wire (``"tx"``, after encoding, so its sequence number and ids are set) and every message it decoded from
-a received datagram (``"rx"``, before handling), as pymavlink message objects — for a recorder, without
-parsing the bytes twice. A tap that raises is the caller's bug and propagates.
+a received datagram (``"rx"``, before handling) — for a recorder, without parsing the bytes twice. The
+messages are :class:`~qmhil.link.codec.LeanMessage` objects for the codec's lean table (without signing) and
+pymavlink's otherwise; both have the fields as attributes and ``msgname``, ``get_msgId``, ``get_type``,
+``get_seq``, ``get_srcSystem``, ``get_srcComponent``, ``get_msgbuf``. A tap that raises is the caller's bug
+and propagates.
 """
 
 from __future__ import annotations
@@ -50,7 +53,6 @@ from qmhil.link.codec import (
     decode_param_value,
     encode_param_value,
     mavlink,
-    spec_encoder_name,
 )
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, describe_custom_mode, main_mode_of
 from qmhil.rotations import vec_norm
@@ -72,7 +74,8 @@ _NS = 1_000_000_000
 _SP_MAX_GAP_NS = 500_000_000
 
 Tap = Callable[[str, Any, int], None]
-"""``tap(direction, msg, now_ns)``: direction ``"tx"`` or ``"rx"``, a decoded pymavlink message, the link's time."""
+"""``tap(direction, msg, now_ns)``: direction ``"tx"`` or ``"rx"``, the message (see the module docstring), the link's
+time."""
 
 DEFAULT_TELEMETRY_HZ: Mapping[int, float] = {
     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 100.0,
@@ -356,7 +359,9 @@ class AgentLink:
         if not math.isfinite(thrust_norm):
             return self._refuse("nonfinite_thrust")
         thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        msg = self.codec.mav.set_attitude_target_encode(
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+            now_ns,
             self._boot_ms(now_ns),
             self.config.target_sysid,
             self.config.target_compid,
@@ -367,7 +372,6 @@ class AgentLink:
             float(r[2]),
             thrust,
         )
-        self._emit(msg, now_ns)
         self._note_setpoint(now_ns)
         return True
 
@@ -393,22 +397,23 @@ class AgentLink:
         self.command(now_ns, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0 if force else 0.0, tag="disarm")
 
     def request_param(self, now_ns: int, name: str) -> None:
-        msg = self.codec.mav.param_request_read_encode(
-            self.config.target_sysid, self.config.target_compid, name.encode(), -1
-        )
-        self._emit(msg, now_ns)
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, now_ns, self.config.target_sysid, self.config.target_compid,
+            name.encode(), -1,
+        )  # fmt: skip
 
     def request_all_params(self, now_ns: int) -> None:
-        msg = self.codec.mav.param_request_list_encode(self.config.target_sysid, self.config.target_compid)
-        self._emit(msg, now_ns)
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, now_ns, self.config.target_sysid, self.config.target_compid
+        )
 
     def set_param(self, now_ns: int, name: str, value: float | int, param_type: int) -> None:
         """PARAM_SET (INT32 values byte-wise encoded, as PX4 expects); the echo lands in ``params``."""
         wire = encode_param_value(value, param_type)
-        msg = self.codec.mav.param_set_encode(
-            self.config.target_sysid, self.config.target_compid, name.encode(), wire, param_type
-        )
-        self._emit(msg, now_ns)
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_PARAM_SET, now_ns, self.config.target_sysid, self.config.target_compid, name.encode(),
+            wire, param_type,
+        )  # fmt: skip
 
     def receive(self, datagram: bytes, now_ns: int) -> None:
         """Handle one received datagram (never raises on bad bytes)."""
@@ -427,13 +432,13 @@ class AgentLink:
         if self._t0_ns is None:
             self._t0_ns = now_ns
         if now_ns >= self._next_heartbeat_ns:
-            hb = self.codec.mav.heartbeat_encode(
-                M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
-            )
-            self._emit(hb, now_ns)
+            self._emit_fields(
+                M.MAVLINK_MSG_ID_HEARTBEAT, now_ns, M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                M.MAV_STATE_ACTIVE, 3,
+            )  # fmt: skip
             self._next_heartbeat_ns = now_ns + int(self.config.heartbeat_period_s * _NS)
         if self.config.timesync_period_s > 0 and now_ns >= self._next_timesync_ns and self._hb_ns is not None:
-            self._emit(self.codec.mav.timesync_encode(0, now_ns), now_ns)
+            self._emit_fields(M.MAVLINK_MSG_ID_TIMESYNC, now_ns, 0, now_ns)
             self._pending_timesync[now_ns] = now_ns
             while len(self._pending_timesync) > 8:
                 self._pending_timesync.pop(next(iter(self._pending_timesync)))
@@ -538,13 +543,12 @@ class AgentLink:
             self._on_command_done(head, None, now_ns)
             self._pump_commands(now_ns)
             return
-        msg = self.codec.mav.command_long_encode(
-            self.config.target_sysid, self.config.target_compid, head.command, min(head.attempts, 255), *head.params
-        )
+        fields = (self.config.target_sysid, self.config.target_compid, head.command, min(head.attempts, 255),
+                  *head.params)
         head.attempts += 1
         head.in_flight = True
         head.deadline_ns = now_ns + int(self.config.command_timeout_s * _NS)
-        self._emit(msg, now_ns)
+        self._emit_fields(M.MAVLINK_MSG_ID_COMMAND_LONG, now_ns, *fields)
 
     def _on_ack(self, msg: Any, now_ns: int) -> None:
         if not self._cmds:
@@ -598,7 +602,7 @@ class AgentLink:
             self._thrust_target = float(msg.thrust) if math.isfinite(msg.thrust) else None
         elif mid == M.MAVLINK_MSG_ID_TIMESYNC:
             if msg.tc1 == 0:
-                self._emit(self.codec.mav.timesync_encode(now_ns, msg.ts1), now_ns)
+                self._emit_fields(M.MAVLINK_MSG_ID_TIMESYNC, now_ns, now_ns, msg.ts1)
             elif msg.ts1 in self._pending_timesync:
                 sent = self._pending_timesync.pop(msg.ts1)
                 self._ts_rtt = now_ns - sent
@@ -615,16 +619,14 @@ class AgentLink:
 
     # ------------------------------------------------------------------ helpers
     def _emit_fields(self, msgid: int, now_ns: int, *fields: Any) -> None:
-        """:meth:`_emit` of ``mav.<name>_encode(*fields)``; without a tap, no pymavlink object is built."""
-        if self.tap is None:
+        """Queue message ``msgid`` of ``mav.<name>_encode(*fields)`` and show it to the tap (if any) once encoded."""
+        tap = self.tap
+        if tap is None:
             self._out.append(self.codec.pack(msgid, now_ns, *fields))
         else:
-            self._emit(getattr(self.codec.mav, spec_encoder_name(msgid))(*fields), now_ns)
-
-    def _emit(self, msg: Any, now_ns: int) -> None:
-        self._out.append(self.codec.encode(msg, now_ns))
-        if self.tap is not None:
-            self.tap("tx", msg, now_ns)
+            frame, msg = self.codec.pack_message(msgid, now_ns, *fields)
+            self._out.append(frame)
+            tap("tx", msg, now_ns)
 
     def _boot_ms(self, now_ns: int) -> int:
         t0 = self._t0_ns if self._t0_ns is not None else now_ns
