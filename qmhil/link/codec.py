@@ -205,8 +205,9 @@ class MavCodec:
         payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2: trailing zeros dropped, ≥ 1 byte kept
         mav = self.mav
         signing = mav.signing
-        self._advance_signing_clock(now_ns)
         sign = signing.sign_outgoing
+        if sign:
+            self._advance_signing_clock(now_ns)
         body = _HEADER_V2.pack(_V2, len(payload), _SIGNED if sign else 0, 0, mav.seq, mav.srcSystem,
                                mav.srcComponent, msgid & 0xFFFF, msgid >> 16) + payload
         buf = body + _CRC.pack(_mcrf4xx(body[1:] + spec.crc_extra))
@@ -234,40 +235,41 @@ class MavCodec:
         self.stats.datagrams += 1
         out: list[Any] = []
         view = data if type(data) is bytes else bytes(data)
+        lean = self.lean
         i, n = 0, len(view)
         while i < n:
             b = view[i]
-            if b not in (_V1, _V2):
-                j = i
+            if b == _V2:
+                if n - i < 3:
+                    self._bad("truncated")
+                    break
+                flags = view[i + 2]
+                length = 12 + view[i + 1] + (_SIG_LEN if flags & _SIGNED else 0)
+            elif b == _V1:
+                if n - i < 2:
+                    self._bad("truncated")
+                    break
+                length = 8 + view[i + 1]
+            else:
+                j = i + 1
                 while j < n and view[j] not in (_V1, _V2):
                     j += 1
                 self._bad("bad_prefix")
                 i = j
                 continue
-            if b == _V2:
-                if n - i < 3:
-                    self._bad("truncated")
-                    break
-                length = 12 + view[i + 1] + (_SIG_LEN if view[i + 2] & _SIGNED else 0)
-            else:
-                if n - i < 2:
-                    self._bad("truncated")
-                    break
-                length = 8 + view[i + 1]
             if n - i < length:
                 self._bad("truncated")
                 break
-            if self.lean and b == _V2:
-                spec = _lean_spec(view[i + 7] | (view[i + 8] << 8) | (view[i + 9] << 16))
-                if spec is not None and not view[i + 2] & ~_SIGNED:
-                    lean = self._decode_lean(spec, view[i : i + length])
-                    i += length
-                    if lean is not None:
-                        out.append(lean)
-                    continue
-            frame = bytearray(view[i : i + length])
+            frame = view[i : i + length]
             i += length
-            msg = self._decode_frame(frame)
+            if lean and b == _V2 and not flags & ~_SIGNED:
+                spec = _lean_spec(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+                if spec is not None:
+                    msg = self._decode_lean(spec, frame)
+                    if msg is not None:
+                        out.append(msg)
+                    continue
+            msg = self._decode_frame(bytearray(frame))
             if msg is not None:
                 out.append(msg)
         return out
@@ -279,11 +281,8 @@ class MavCodec:
         if frame[end] | (frame[end + 1] << 8) != _mcrf4xx(frame[1:end] + spec.crc_extra):
             self._bad("bad_crc")
             return None
-        payload = frame[10:end]
-        if len(payload) != spec.size:
-            payload = payload.ljust(spec.size, b"\0")[: spec.size]
         self.stats.frames_ok += 1
-        return spec.build(frame, spec.unpack(payload))
+        return spec.build(frame, spec.unpack_from(frame[10:end] + spec.zeros))  # zero-padded to the full size
 
     def _decode_frame(self, frame: bytearray) -> mavlink.MAVLink_message | None:
         if frame[0] == _V2 and frame[2] & ~_SIGNED:
@@ -367,8 +366,10 @@ class LeanMessage:
 @dataclass(frozen=True)
 class _LeanSpec:
     crc_extra: bytes
-    size: int
-    unpack: Callable[[bytes], tuple[Any, ...]]
+    unpack_from: Callable[[bytes], tuple[Any, ...]]
+    """The payload's values from the start of a buffer at least as long as the full payload."""
+    zeros: bytes
+    """The full payload's length of zero bytes (pads a truncated payload)."""
     pack: Callable[..., bytes]
     """Fields in ``<name>_encode`` order (with its defaults) → the full payload, pymavlink's wire order."""
     build: Callable[[bytes, tuple[Any, ...]], LeanMessage]
@@ -424,8 +425,8 @@ def _lean_spec(msgid: int) -> _LeanSpec | None:
                      "fieldnames": list(cls.fieldnames)})
     ns["_cls"] = lean_cls
     exec(compile(src, f"<lean codec {cls.msgname}>", "exec"), ns)  # noqa: S102 - generated from the dialect
-    return _LeanSpec(bytes([cls.crc_extra]), cls.unpacker.size, cls.unpacker.unpack, ns["pack"], ns["build"],
-                     ns["message"])
+    return _LeanSpec(bytes([cls.crc_extra]), cls.unpacker.unpack_from, bytes(cls.unpacker.size), ns["pack"],
+                     ns["build"], ns["message"])
 
 
 def complete_frames_prefix(buf: bytes) -> int:

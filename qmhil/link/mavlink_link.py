@@ -55,7 +55,6 @@ from qmhil.link.codec import (
     mavlink,
 )
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, describe_custom_mode, main_mode_of
-from qmhil.rotations import vec_norm
 
 __all__ = [
     "DEFAULT_TELEMETRY_HZ",
@@ -72,6 +71,14 @@ Vec = NDArray[np.float64]
 M = mavlink
 _NS = 1_000_000_000
 _SP_MAX_GAP_NS = 500_000_000
+_OFFBOARD = int(Px4MainMode.OFFBOARD)
+_ID_ATTITUDE_QUATERNION = M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+_ID_LOCAL_POSITION_NED = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_MASK_ATTITUDE_YAW_RATE_THRUST = (
+    M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+)
+"""SET_ATTITUDE_TARGET type_mask with a yaw rate: roll/pitch rates ignored, never THROTTLE_IGNORE."""
+_MASK_ATTITUDE_THRUST = _MASK_ATTITUDE_YAW_RATE_THRUST | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
 
 Tap = Callable[[str, Any, int], None]
 """``tap(direction, msg, now_ns)``: direction ``"tx"`` or ``"rx"``, the message (see the module docstring), the link's
@@ -250,7 +257,7 @@ class AgentLink:
 
     @property
     def offboard(self) -> bool:
-        return self._hb_ns is not None and main_mode_of(self._custom_mode) == Px4MainMode.OFFBOARD
+        return self._hb_ns is not None and main_mode_of(self._custom_mode) == _OFFBOARD
 
     def link_healthy(self, now_ns: int) -> bool:
         return self._hb_ns is not None and now_ns - self._hb_ns <= self.config.heartbeat_timeout_s * _NS
@@ -318,34 +325,37 @@ class AgentLink:
         non-finite thrust or a non-finite yaw rate.
         """
         try:
-            q = np.asarray(q_W_B_desired, dtype=float).reshape(4)
+            q = np.ascontiguousarray(q_W_B_desired, dtype=float).reshape(4)
         except (ValueError, TypeError):
             return self._refuse("bad_shape")
         q_l = q.tolist()
         if not all(map(math.isfinite, q_l)):
             return self._refuse("nonfinite_quaternion")
-        n = vec_norm(q)
+        n = math.sqrt(q.dot(q))  # vec_norm(q), the same number (q: a contiguous float64 vector)
         if abs(n - 1.0) > self.config.quat_reject_tol:
             return self._refuse("nonunit_quaternion")
         if not math.isfinite(thrust_norm):
             return self._refuse("nonfinite_thrust")
-        if yaw_rate is not None and not math.isfinite(yaw_rate):
-            return self._refuse("nonfinite_yaw_rate")
-        mask = M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
         if yaw_rate is None:
-            mask |= M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-        thrust = min(max(float(thrust_norm), 0.0), 1.0)
+            mask, yaw = _MASK_ATTITUDE_THRUST, 0.0
+        elif math.isfinite(yaw_rate):
+            mask, yaw = _MASK_ATTITUDE_YAW_RATE_THRUST, float(yaw_rate)
+        else:
+            return self._refuse("nonfinite_yaw_rate")
+        thrust = float(thrust_norm)
+        thrust = 0.0 if thrust < 0.0 else 1.0 if thrust > 1.0 else thrust
+        config = self.config
         self._emit_fields(
             M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
             now_ns,
             self._boot_ms(now_ns),
-            self.config.target_sysid,
-            self.config.target_compid,
+            config.target_sysid,
+            config.target_compid,
             mask,
             [x / n for x in q_l],
             0.0,
             0.0,
-            float(yaw_rate) if yaw_rate is not None else 0.0,
+            yaw,
             thrust,
         )
         self._note_setpoint(now_ns)
@@ -568,38 +578,37 @@ class AgentLink:
 
     # ------------------------------------------------------------------ receiving
     def _handle(self, msg: Any, now_ns: int) -> None:
-        if msg.get_srcSystem() != self.config.target_sysid:
+        """Only the autopilot's own messages count (target system *and* component); the streams first."""
+        if msg.get_srcSystem() != self.config.target_sysid or msg.get_srcComponent() != self.config.target_compid:
             return
         mid = msg.get_msgId()
-        from_autopilot = msg.get_srcComponent() == self.config.target_compid
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            if from_autopilot and msg.type != M.MAV_TYPE_GCS and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
+        if mid == _ID_ATTITUDE_QUATERNION:
+            q_l = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+            w_l = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, w_l)):
+                q = np.array(q_l)
+                n = math.sqrt(q.dot(q))  # vec_norm(q), the same number (q: a contiguous float64 vector)
+                if abs(n - 1.0) < 0.01:
+                    q /= n
+                    self._q, self._omega, self._att_ns = q, np.array(w_l), now_ns
+        elif mid == _ID_LOCAL_POSITION_NED:
+            p = (float(msg.x), float(msg.y), float(msg.z))
+            v = (float(msg.vx), float(msg.vy), float(msg.vz))
+            if all(map(math.isfinite, p)) and all(map(math.isfinite, v)):
+                self._p, self._v, self._pos_ns = np.array(p), np.array(v), now_ns
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            self._thrust_target = float(msg.thrust) if math.isfinite(msg.thrust) else None
+        elif mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            if msg.type != M.MAV_TYPE_GCS and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
                 self._hb_ns = now_ns
                 self._autopilot = int(msg.autopilot)
                 self._base_mode = int(msg.base_mode)
                 self._custom_mode = int(msg.custom_mode)
                 self._system_status = int(msg.system_status)
-            return
-        if not from_autopilot:
-            return
-        if mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
+        elif mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
             self._on_ack(msg, now_ns)
-        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            q_l = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
-            w_l = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
-            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, w_l)):
-                q = np.array(q_l)
-                n = vec_norm(q)
-                if abs(n - 1.0) < 0.01:
-                    self._q, self._omega, self._att_ns = q / n, np.array(w_l), now_ns
-        elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            pv = (float(msg.x), float(msg.y), float(msg.z), float(msg.vx), float(msg.vy), float(msg.vz))
-            if all(map(math.isfinite, pv)):
-                self._p, self._v, self._pos_ns = np.array(pv[:3]), np.array(pv[3:]), now_ns
         elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._landed_state = int(msg.landed_state)
-        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            self._thrust_target = float(msg.thrust) if math.isfinite(msg.thrust) else None
         elif mid == M.MAVLINK_MSG_ID_TIMESYNC:
             if msg.tc1 == 0:
                 self._emit_fields(M.MAVLINK_MSG_ID_TIMESYNC, now_ns, now_ns, msg.ts1)

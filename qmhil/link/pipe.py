@@ -42,11 +42,17 @@ class DatagramPipe:
 
     def put_ab(self, datagram: bytes) -> None:
         self.sent_ab += 1
-        self.ab.extend(self.fault_ab(datagram) if self.fault_ab is not None else [datagram])
+        if self.fault_ab is None:
+            self.ab.append(datagram)
+        else:
+            self.ab.extend(self.fault_ab(datagram))
 
     def put_ba(self, datagram: bytes) -> None:
         self.sent_ba += 1
-        self.ba.extend(self.fault_ba(datagram) if self.fault_ba is not None else [datagram])
+        if self.fault_ba is None:
+            self.ba.append(datagram)
+        else:
+            self.ba.extend(self.fault_ba(datagram))
 
     def take_ab(self) -> list[bytes]:
         out = list(self.ab)
@@ -79,20 +85,21 @@ class LoopbackLink:
 
     def pump(self, now_ns: int) -> int:
         """Move queued datagrams both ways once; returns how many were delivered."""
+        pipe, endpoint = self.pipe, self.endpoint
         for d in self.agent.outbox():
             if self.enabled:
-                self.pipe.put_ab(d)
+                pipe.put_ab(d)
         for ep, d in self.autopilot.outbox():
-            if ep == self.endpoint:
-                if self.enabled:
-                    self.pipe.put_ba(d)
-            else:
+            if ep != endpoint:
                 self.other.append((ep, d))
-        n = 0
-        for d in self.pipe.take_ab():
-            self.autopilot.receive(d, now_ns, self.endpoint)
-            n += 1
-        for d in self.pipe.take_ba():
-            self.agent.receive(d, now_ns)
-            n += 1
-        return n
+            elif self.enabled:
+                pipe.put_ba(d)
+        to_autopilot = pipe.take_ab()
+        receive_b = self.autopilot.receive
+        for d in to_autopilot:
+            receive_b(d, now_ns, endpoint)
+        to_agent = pipe.take_ba()
+        receive_a = self.agent.receive
+        for d in to_agent:
+            receive_a(d, now_ns)
+        return len(to_autopilot) + len(to_agent)
