@@ -20,6 +20,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from qmhil._fastnew import fast_constructor
 from qmhil.control.qm_force import Telemetry
 from qmhil.link.codec import mavlink
 from qmhil.link.mavlink_link import AgentLink, AgentLinkConfig
@@ -28,6 +29,7 @@ from qmhil.link.mavlink_link import Telemetry as LinkTelemetry
 __all__ = ["AGENT_TELEMETRY_HZ", "agent_link", "control_telemetry", "telemetry_fresh"]
 
 M = mavlink
+_new_telemetry = fast_constructor(Telemetry)
 
 AGENT_TELEMETRY_HZ: tuple[tuple[int, float], ...] = (
     (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100.0),
@@ -55,8 +57,8 @@ def telemetry_fresh(tel: LinkTelemetry, now_ns: int, ttl_s: float) -> bool:
 
 def control_telemetry(tel: LinkTelemetry, now_ns: int, theta_rad: ArrayLike, theta_dot_rad_s: ArrayLike) -> Telemetry:
     """The control law's inputs: base attitude, rates, position and velocity from MAVLink, joints from the arm."""
-    return Telemetry(now_ns, tel.q_WB, tel.omega_B, tel.p_WB, tel.v_WB, np.asarray(theta_rad, dtype=float),
-                     np.asarray(theta_dot_rad_s, dtype=float))
+    return _new_telemetry(now_ns, tel.q_WB, tel.omega_B, tel.p_WB, tel.v_WB, np.asarray(theta_rad, dtype=float),
+                          np.asarray(theta_dot_rad_s, dtype=float))
 
 
 def _fresh(t_ns: int | None, now: int, ttl_s: float) -> bool:

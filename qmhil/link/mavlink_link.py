@@ -474,6 +474,12 @@ class AgentLink:
     def _step_state(self, now_ns: int) -> None:
         s = self.state
         healthy = self.link_healthy(now_ns)
+        if s == LinkState.OFFBOARD_ACTIVE and healthy:  # the steady state first
+            if not self.offboard:
+                self._goto(LinkState.LOST, now_ns, f"autopilot left OFFBOARD ({self._mode()})")
+            elif not self.armed:
+                self._goto(LinkState.LOST, now_ns, "autopilot disarmed")
+            return
         if s == LinkState.WAIT_HEARTBEAT:
             if healthy:
                 self._goto(LinkState.CONFIGURE, now_ns)
@@ -508,11 +514,6 @@ class AgentLink:
                 self._goto(LinkState.OFFBOARD_ACTIVE, now_ns)
             else:
                 self._drive_command(now_ns, "arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0))
-        elif s == LinkState.OFFBOARD_ACTIVE:
-            if not self.offboard:
-                self._goto(LinkState.LOST, now_ns, f"autopilot left OFFBOARD ({self._mode()})")
-            elif not self.armed:
-                self._goto(LinkState.LOST, now_ns, "autopilot disarmed")
 
     def _drive_command(self, now_ns: int, tag: str, command: int, params: tuple[float, ...]) -> None:
         """Send ``command`` until a heartbeat confirms its effect; give up after the retries."""
