@@ -85,21 +85,20 @@ class LoopbackLink:
 
     def pump(self, now_ns: int) -> int:
         """Move queued datagrams both ways once; returns how many were delivered."""
-        pipe, endpoint = self.pipe, self.endpoint
         for d in self.agent.outbox():
             if self.enabled:
-                pipe.put_ab(d)
+                self.pipe.put_ab(d)
         for ep, d in self.autopilot.outbox():
-            if ep != endpoint:
+            if ep == self.endpoint:
+                if self.enabled:
+                    self.pipe.put_ba(d)
+            else:
                 self.other.append((ep, d))
-            elif self.enabled:
-                pipe.put_ba(d)
-        to_autopilot = pipe.take_ab()
-        receive_b = self.autopilot.receive
-        for d in to_autopilot:
-            receive_b(d, now_ns, endpoint)
-        to_agent = pipe.take_ba()
-        receive_a = self.agent.receive
-        for d in to_agent:
-            receive_a(d, now_ns)
-        return len(to_autopilot) + len(to_agent)
+        n = 0
+        for d in self.pipe.take_ab():
+            self.autopilot.receive(d, now_ns, self.endpoint)
+            n += 1
+        for d in self.pipe.take_ba():
+            self.agent.receive(d, now_ns)
+            n += 1
+        return n
