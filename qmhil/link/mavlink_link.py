@@ -52,7 +52,6 @@ from qmhil.link.codec import (
     mavlink,
 )
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, describe_custom_mode, main_mode_of
-from qmhil.rotations import vec_norm
 
 __all__ = [
     "DEFAULT_TELEMETRY_HZ",
@@ -69,6 +68,14 @@ Vec = NDArray[np.float64]
 M = mavlink
 _NS = 1_000_000_000
 _SP_MAX_GAP_NS = 500_000_000
+_OFFBOARD = int(Px4MainMode.OFFBOARD)
+_ID_ATTITUDE_QUATERNION = M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+_ID_LOCAL_POSITION_NED = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_MASK_ATTITUDE_YAW_RATE_THRUST = (
+    M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+)
+"""SET_ATTITUDE_TARGET type_mask with a yaw rate: roll/pitch rates ignored, never THROTTLE_IGNORE."""
+_MASK_ATTITUDE_THRUST = _MASK_ATTITUDE_YAW_RATE_THRUST | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
 
 Tap = Callable[[str, bytes, int], None]
 """``tap(direction, frame, now_ns)``: direction ``"tx"`` or ``"rx"``, the frame's bytes, the link's time."""
@@ -246,7 +253,7 @@ class AgentLink:
 
     @property
     def offboard(self) -> bool:
-        return self._hb_ns is not None and main_mode_of(self._custom_mode) == Px4MainMode.OFFBOARD
+        return self._hb_ns is not None and main_mode_of(self._custom_mode) == _OFFBOARD
 
     def link_healthy(self, now_ns: int) -> bool:
         return self._hb_ns is not None and now_ns - self._hb_ns <= self.config.heartbeat_timeout_s * _NS
@@ -314,34 +321,37 @@ class AgentLink:
         non-finite thrust or a non-finite yaw rate.
         """
         try:
-            q = np.asarray(q_W_B_desired, dtype=float).reshape(4)
+            q = np.ascontiguousarray(q_W_B_desired, dtype=float).reshape(4)
         except (ValueError, TypeError):
             return self._refuse("bad_shape")
         q_l = q.tolist()
         if not all(map(math.isfinite, q_l)):
             return self._refuse("nonfinite_quaternion")
-        n = vec_norm(q)
+        n = math.sqrt(q.dot(q))  # vec_norm(q), the same number (q: a contiguous float64 vector)
         if abs(n - 1.0) > self.config.quat_reject_tol:
             return self._refuse("nonunit_quaternion")
         if not math.isfinite(thrust_norm):
             return self._refuse("nonfinite_thrust")
-        if yaw_rate is not None and not math.isfinite(yaw_rate):
-            return self._refuse("nonfinite_yaw_rate")
-        mask = M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
         if yaw_rate is None:
-            mask |= M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-        thrust = min(max(float(thrust_norm), 0.0), 1.0)
+            mask, yaw = _MASK_ATTITUDE_THRUST, 0.0
+        elif math.isfinite(yaw_rate):
+            mask, yaw = _MASK_ATTITUDE_YAW_RATE_THRUST, float(yaw_rate)
+        else:
+            return self._refuse("nonfinite_yaw_rate")
+        thrust = float(thrust_norm)
+        thrust = 0.0 if thrust < 0.0 else 1.0 if thrust > 1.0 else thrust
+        config = self.config
         self._emit_fields(
             M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
             now_ns,
             self._boot_ms(now_ns),
-            self.config.target_sysid,
-            self.config.target_compid,
+            config.target_sysid,
+            config.target_compid,
             mask,
             [x / n for x in q_l],
             0.0,
             0.0,
-            float(yaw_rate) if yaw_rate is not None else 0.0,
+            yaw,
             thrust,
         )
         self._note_setpoint(now_ns)
@@ -355,7 +365,9 @@ class AgentLink:
         if not math.isfinite(thrust_norm):
             return self._refuse("nonfinite_thrust")
         thrust = min(max(float(thrust_norm), 0.0), 1.0)
-        msg = self.codec.mav.set_attitude_target_encode(
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+            now_ns,
             self._boot_ms(now_ns),
             self.config.target_sysid,
             self.config.target_compid,
@@ -366,7 +378,6 @@ class AgentLink:
             float(r[2]),
             thrust,
         )
-        self._emit(msg, now_ns)
         self._note_setpoint(now_ns)
         return True
 
@@ -392,22 +403,23 @@ class AgentLink:
         self.command(now_ns, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0 if force else 0.0, tag="disarm")
 
     def request_param(self, now_ns: int, name: str) -> None:
-        msg = self.codec.mav.param_request_read_encode(
-            self.config.target_sysid, self.config.target_compid, name.encode(), -1
-        )
-        self._emit(msg, now_ns)
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, now_ns, self.config.target_sysid, self.config.target_compid,
+            name.encode(), -1,
+        )  # fmt: skip
 
     def request_all_params(self, now_ns: int) -> None:
-        msg = self.codec.mav.param_request_list_encode(self.config.target_sysid, self.config.target_compid)
-        self._emit(msg, now_ns)
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, now_ns, self.config.target_sysid, self.config.target_compid
+        )
 
     def set_param(self, now_ns: int, name: str, value: float | int, param_type: int) -> None:
         """PARAM_SET (INT32 values byte-wise encoded, as PX4 expects); the echo lands in ``params``."""
         wire = encode_param_value(value, param_type)
-        msg = self.codec.mav.param_set_encode(
-            self.config.target_sysid, self.config.target_compid, name.encode(), wire, param_type
-        )
-        self._emit(msg, now_ns)
+        self._emit_fields(
+            M.MAVLINK_MSG_ID_PARAM_SET, now_ns, self.config.target_sysid, self.config.target_compid, name.encode(),
+            wire, param_type,
+        )  # fmt: skip
 
     def receive(self, datagram: bytes, now_ns: int) -> None:
         """Handle one received datagram (never raises on bad bytes)."""
@@ -426,13 +438,13 @@ class AgentLink:
         if self._t0_ns is None:
             self._t0_ns = now_ns
         if now_ns >= self._next_heartbeat_ns:
-            hb = self.codec.mav.heartbeat_encode(
-                M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
-            )
-            self._emit(hb, now_ns)
+            self._emit_fields(
+                M.MAVLINK_MSG_ID_HEARTBEAT, now_ns, M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                M.MAV_STATE_ACTIVE, 3,
+            )  # fmt: skip
             self._next_heartbeat_ns = now_ns + int(self.config.heartbeat_period_s * _NS)
         if self.config.timesync_period_s > 0 and now_ns >= self._next_timesync_ns and self._hb_ns is not None:
-            self._emit(self.codec.mav.timesync_encode(0, now_ns), now_ns)
+            self._emit_fields(M.MAVLINK_MSG_ID_TIMESYNC, now_ns, 0, now_ns)
             self._pending_timesync[now_ns] = now_ns
             while len(self._pending_timesync) > 8:
                 self._pending_timesync.pop(next(iter(self._pending_timesync)))
@@ -458,6 +470,12 @@ class AgentLink:
     def _step_state(self, now_ns: int) -> None:
         s = self.state
         healthy = self.link_healthy(now_ns)
+        if s == LinkState.OFFBOARD_ACTIVE and healthy:  # the steady state first
+            if not self.offboard:
+                self._goto(LinkState.LOST, now_ns, f"autopilot left OFFBOARD ({self._mode()})")
+            elif not self.armed:
+                self._goto(LinkState.LOST, now_ns, "autopilot disarmed")
+            return
         if s == LinkState.WAIT_HEARTBEAT:
             if healthy:
                 self._goto(LinkState.CONFIGURE, now_ns)
@@ -492,11 +510,6 @@ class AgentLink:
                 self._goto(LinkState.OFFBOARD_ACTIVE, now_ns)
             else:
                 self._drive_command(now_ns, "arm", M.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0))
-        elif s == LinkState.OFFBOARD_ACTIVE:
-            if not self.offboard:
-                self._goto(LinkState.LOST, now_ns, f"autopilot left OFFBOARD ({self._mode()})")
-            elif not self.armed:
-                self._goto(LinkState.LOST, now_ns, "autopilot disarmed")
 
     def _drive_command(self, now_ns: int, tag: str, command: int, params: tuple[float, ...]) -> None:
         """Send ``command`` until a heartbeat confirms its effect; give up after the retries."""
@@ -537,13 +550,12 @@ class AgentLink:
             self._on_command_done(head, None, now_ns)
             self._pump_commands(now_ns)
             return
-        msg = self.codec.mav.command_long_encode(
-            self.config.target_sysid, self.config.target_compid, head.command, min(head.attempts, 255), *head.params
-        )
+        fields = (self.config.target_sysid, self.config.target_compid, head.command, min(head.attempts, 255),
+                  *head.params)
         head.attempts += 1
         head.in_flight = True
         head.deadline_ns = now_ns + int(self.config.command_timeout_s * _NS)
-        self._emit(msg, now_ns)
+        self._emit_fields(M.MAVLINK_MSG_ID_COMMAND_LONG, now_ns, *fields)
 
     def _on_ack(self, msg: Any, now_ns: int) -> None:
         if not self._cmds:
@@ -563,41 +575,40 @@ class AgentLink:
 
     # ------------------------------------------------------------------ receiving
     def _handle(self, msg: Any, now_ns: int) -> None:
-        if msg.get_srcSystem() != self.config.target_sysid:
+        """Only the autopilot's own messages count (target system *and* component); the streams first."""
+        if msg.get_srcSystem() != self.config.target_sysid or msg.get_srcComponent() != self.config.target_compid:
             return
         mid = msg.get_msgId()
-        from_autopilot = msg.get_srcComponent() == self.config.target_compid
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            if from_autopilot and msg.type != M.MAV_TYPE_GCS and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
+        if mid == _ID_ATTITUDE_QUATERNION:
+            q_l = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+            w_l = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, w_l)):
+                q = np.array(q_l)
+                n = math.sqrt(q.dot(q))  # vec_norm(q), the same number (q: a contiguous float64 vector)
+                if abs(n - 1.0) < 0.01:
+                    q /= n
+                    self._q, self._omega, self._att_ns = q, np.array(w_l), now_ns
+        elif mid == _ID_LOCAL_POSITION_NED:
+            p = (float(msg.x), float(msg.y), float(msg.z))
+            v = (float(msg.vx), float(msg.vy), float(msg.vz))
+            if all(map(math.isfinite, p)) and all(map(math.isfinite, v)):
+                self._p, self._v, self._pos_ns = np.array(p), np.array(v), now_ns
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            self._thrust_target = float(msg.thrust) if math.isfinite(msg.thrust) else None
+        elif mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            if msg.type != M.MAV_TYPE_GCS and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
                 self._hb_ns = now_ns
                 self._autopilot = int(msg.autopilot)
                 self._base_mode = int(msg.base_mode)
                 self._custom_mode = int(msg.custom_mode)
                 self._system_status = int(msg.system_status)
-            return
-        if not from_autopilot:
-            return
-        if mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
+        elif mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
             self._on_ack(msg, now_ns)
-        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            q_l = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
-            w_l = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
-            if all(map(math.isfinite, q_l)) and all(map(math.isfinite, w_l)):
-                q = np.array(q_l)
-                n = vec_norm(q)
-                if abs(n - 1.0) < 0.01:
-                    self._q, self._omega, self._att_ns = q / n, np.array(w_l), now_ns
-        elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            pv = (float(msg.x), float(msg.y), float(msg.z), float(msg.vx), float(msg.vy), float(msg.vz))
-            if all(map(math.isfinite, pv)):
-                self._p, self._v, self._pos_ns = np.array(pv[:3]), np.array(pv[3:]), now_ns
         elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._landed_state = int(msg.landed_state)
-        elif mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            self._thrust_target = float(msg.thrust) if math.isfinite(msg.thrust) else None
         elif mid == M.MAVLINK_MSG_ID_TIMESYNC:
             if msg.tc1 == 0:
-                self._emit(self.codec.mav.timesync_encode(now_ns, msg.ts1), now_ns)
+                self._emit_fields(M.MAVLINK_MSG_ID_TIMESYNC, now_ns, now_ns, msg.ts1)
             elif msg.ts1 in self._pending_timesync:
                 sent = self._pending_timesync.pop(msg.ts1)
                 self._ts_rtt = now_ns - sent
@@ -614,14 +625,8 @@ class AgentLink:
 
     # ------------------------------------------------------------------ helpers
     def _emit_fields(self, msgid: int, now_ns: int, *fields: Any) -> None:
-        """:meth:`_emit` of ``mav.<name>_encode(*fields)``, packed without building a pymavlink object."""
+        """Queue the frame of ``mav.<name>_encode(*fields)`` (:meth:`MavCodec.pack`) and show it to the tap."""
         frame = self.codec.pack(msgid, now_ns, *fields)
-        self._out.append(frame)
-        if self.tap is not None:
-            self.tap("tx", frame, now_ns)
-
-    def _emit(self, msg: Any, now_ns: int) -> None:
-        frame = self.codec.encode(msg, now_ns)
         self._out.append(frame)
         if self.tap is not None:
             self.tap("tx", frame, now_ns)

@@ -42,11 +42,17 @@ class DatagramPipe:
 
     def put_ab(self, datagram: bytes) -> None:
         self.sent_ab += 1
-        self.ab.extend(self.fault_ab(datagram) if self.fault_ab is not None else [datagram])
+        if self.fault_ab is None:
+            self.ab.append(datagram)
+        else:
+            self.ab.extend(self.fault_ab(datagram))
 
     def put_ba(self, datagram: bytes) -> None:
         self.sent_ba += 1
-        self.ba.extend(self.fault_ba(datagram) if self.fault_ba is not None else [datagram])
+        if self.fault_ba is None:
+            self.ba.append(datagram)
+        else:
+            self.ba.extend(self.fault_ba(datagram))
 
     def take_ab(self) -> list[bytes]:
         out = list(self.ab)
