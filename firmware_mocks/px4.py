@@ -650,10 +650,7 @@ class Px4Mock:
         self._ctrl_params = ControllerParams(
             attitude=att, geometry=geom, allow_thrust_increase=p.get_int("MC_AIRMODE") != 0
         )
-        g = att._arrays
-        self._prm = np.concatenate([g.k_att_eff, g.max_rate, g.kp, g.ki, g.kd, g.int_limit, g.inertia.ravel(),
-                                    [float(att.yaw_weight), float(att.d_lpf_hz)]]).astype(float)
-        assert self._prm.shape == (K.P_SIZE,)
+        self._prm = att.kernel_params
         b, f_max, curve = geom._mix_arrays
         self._mix_rows = np.array(b, dtype=float, order="C")
         self._mix_fmax = np.array(f_max, dtype=float)

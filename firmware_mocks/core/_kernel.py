@@ -1,17 +1,19 @@
-"""Compiled control step of the mock flight core (one numba call per control step).
+"""The mock flight core's flight law, compiled (numba; ``NUMBA_DISABLE_JIT=1`` runs the same code as Python).
 
-The same operations, in the same order, as :func:`firmware_mocks.core.controller.controller_step` on
-Python floats (attitude → rate setpoint, rate PID with its anti-windup, the mixer's feasible path and
-the thrust curve), then the mock's output clip of the motor commands; results agree to rounding. A
-request the mixer cannot meet exactly (its prioritised, saturated path) is left to the Python
-:func:`~firmware_mocks.core.mixer.mix`: :func:`control_step` then returns :data:`MIX_IN_PYTHON` with the
-torque and collective computed. ``NUMBA_DISABLE_JIT=1`` runs the same code as plain Python. Compiled
-code is cached on disk (``cache=True``): a process compiles once per machine, then loads.
+:func:`rate_setpoint` (the attitude P law) and :func:`rate_pid` (the rate PID with its anti-windup) are the
+one implementation of the attitude and rate loops: :mod:`firmware_mocks.core.attitude`'s functions call them.
+:func:`control_step` is a whole control step in one call, as the mock runs it: collective thrust, rate setpoint
+(or a clipped body-rate setpoint), rate PID, then the mixer's feasible path and the thrust curve (the
+operations of :func:`firmware_mocks.core.mixer.mix` when no rotor saturates) and the mock's output clip of
+the motor commands. A request the mixer cannot meet exactly (its prioritised, saturated path) is left to the
+Python :func:`~firmware_mocks.core.mixer.mix`: :func:`control_step` then returns :data:`MIX_IN_PYTHON` with the
+torque and collective computed. Compiled code is cached on disk (``cache=True``): a process compiles once
+per machine, then loads.
 
 Memory vector ``mem`` (:data:`M_*`): rate integrator (3), previous body rate (3), filtered angular
 acceleration (3), initialised flag, the mixer's saturation flag of the previous step. Parameter vector
-``prm`` (:data:`P_*`). Output vector ``out`` (:data:`O_*`, then the rotor thrusts and motor commands of
-the n rotors).
+``prm`` (:data:`P_*`, :attr:`firmware_mocks.core.attitude.AttitudeParams.kernel_params`). Output vector ``out``
+(:data:`O_*`, then the rotor thrusts and motor commands of the n rotors).
 """
 
 from __future__ import annotations
@@ -64,8 +66,11 @@ def _mul(aw: float, ax: float, ay: float, az: float, bw: float, bx: float, by: f
 
 
 @njit(cache=True, error_model="numpy")
-def _rate_setpoint(q: Arr, qd: Arr, yaw_rate_ff: float, prm: Arr, rate: Arr) -> None:
-    """``attitude._rate_setpoint`` into ``rate``; zeros for a zero or non-finite quaternion."""
+def rate_setpoint(q: Arr, qd: Arr, yaw_rate_ff: float, prm: Arr, rate: Arr) -> None:
+    """The attitude P law into ``rate`` (rad/s, body FRD), steering attitude ``q`` to ``qd`` (both body → world,
+    w x y z): the reduced (thrust-axis) attitude first, then the yaw error scaled by the yaw weight, P gains
+    ``2 k`` on the error quaternion's vector part, the world-down yaw-rate feed-forward (NaN: none), the rate
+    limits. Zeros for a zero or non-finite quaternion (never an exception in the loop)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     n = math.sqrt(w * w + x * x + y * y + z * z)
     dw, dx, dy, dz = qd[0], qd[1], qd[2], qd[3]
@@ -107,37 +112,11 @@ def _rate_setpoint(q: Arr, qd: Arr, yaw_rate_ff: float, prm: Arr, rate: Arr) -> 
 
 
 @njit(cache=True, error_model="numpy")
-def control_step(q: Arr, omega: Arr, sp: Arr, use_rate: bool, yaw_rate_ff: float, thrust_norm: float,
-                 dt_s: float, mem: Arr, prm: Arr, rows: Arr, f_max: Arr, curve: Arr, out: Arr) -> int:
-    """One ``controller_step`` + the mock's output clip; updates ``mem`` in place, writes ``out``.
-
-    ``sp``: the attitude setpoint q_sp (4) or, with ``use_rate``, the body-rate setpoint (first 3).
-    ``rows``: the pseudo-inverse of the allocation matrix (n × 4). Returns :data:`DONE`, or
-    :data:`MIX_IN_PYTHON` when the mixer's saturated path is needed: then ``mem`` holds the new rate-loop
-    memory (not the saturation flag) and ``out`` the rate setpoint, torque and collective only."""
-    n = f_max.shape[0]
-    # collective thrust, N (thrust_norm_to_newtons; 0 for a non-finite request)
-    thrust = 0.0
-    if math.isfinite(thrust_norm):
-        uf = 0.0 if thrust_norm < 0.0 else thrust_norm
-        uf = 1.0 if uf > 1.0 else uf
-        for i in range(n):
-            a = curve[i]
-            thrust = thrust + f_max[i] * (a * uf * uf + (1.0 - a) * uf)
-    out[O_THRUST_N] = thrust
-    rate = out[O_RATE_SP:O_RATE_SP + 3]
-    if use_rate:
-        for k in range(3):
-            lim = prm[P_MAX_RATE + k]
-            r = sp[k]
-            if r < -lim:
-                r = -lim
-            if r > lim:
-                r = lim
-            rate[k] = r
-    else:
-        _rate_setpoint(q, sp, yaw_rate_ff, prm, rate)
-    # rate PID (rate_step)
+def rate_pid(omega: Arr, rate: Arr, dt_s: float, mem: Arr, prm: Arr, torque: Arr) -> None:
+    """One rate-PID step into ``torque`` (N·m, body FRD): P on the rate error, I with its clamp and, while the
+    mixer's flag ``mem[M_SAT]`` is set, no integrator growth (anti-windup), D on the low-passed measured angular
+    acceleration (none on the first step), times the inertia. Updates the rate-loop part of ``mem`` in place.
+    Non-finite inputs or ``dt_s <= 0``: zero torque, ``mem`` untouched."""
     o0, o1, o2 = omega[0], omega[1], omega[2]
     r0, r1, r2 = rate[0], rate[1], rate[2]
     if not (math.isfinite(o0) and math.isfinite(o1) and math.isfinite(o2) and math.isfinite(r0)
@@ -176,7 +155,42 @@ def control_step(q: Arr, omega: Arr, sp: Arr, use_rate: bool, yaw_rate_ff: float
         mem[M_OMEGA_PREV], mem[M_OMEGA_PREV + 1], mem[M_OMEGA_PREV + 2] = o0, o1, o2
         mem[M_OMEGA_DOT], mem[M_OMEGA_DOT + 1], mem[M_OMEGA_DOT + 2] = d0, d1, d2
         mem[M_INIT] = 1.0
-    out[O_TORQUE], out[O_TORQUE + 1], out[O_TORQUE + 2] = t0, t1, t2
+    torque[0], torque[1], torque[2] = t0, t1, t2
+
+
+@njit(cache=True, error_model="numpy")
+def control_step(q: Arr, omega: Arr, sp: Arr, use_rate: bool, yaw_rate_ff: float, thrust_norm: float,
+                 dt_s: float, mem: Arr, prm: Arr, rows: Arr, f_max: Arr, curve: Arr, out: Arr) -> int:
+    """One ``controller_step`` + the mock's output clip; updates ``mem`` in place, writes ``out``.
+
+    ``sp``: the attitude setpoint q_sp (4) or, with ``use_rate``, the body-rate setpoint (first 3).
+    ``rows``: the pseudo-inverse of the allocation matrix (n × 4). Returns :data:`DONE`, or
+    :data:`MIX_IN_PYTHON` when the mixer's saturated path is needed: then ``mem`` holds the new rate-loop
+    memory (not the saturation flag) and ``out`` the rate setpoint, torque and collective only."""
+    n = f_max.shape[0]
+    # collective thrust, N (thrust_norm_to_newtons; 0 for a non-finite request)
+    thrust = 0.0
+    if math.isfinite(thrust_norm):
+        uf = 0.0 if thrust_norm < 0.0 else thrust_norm
+        uf = 1.0 if uf > 1.0 else uf
+        for i in range(n):
+            a = curve[i]
+            thrust = thrust + f_max[i] * (a * uf * uf + (1.0 - a) * uf)
+    out[O_THRUST_N] = thrust
+    rate = out[O_RATE_SP:O_RATE_SP + 3]
+    if use_rate:
+        for k in range(3):
+            lim = prm[P_MAX_RATE + k]
+            r = sp[k]
+            if r < -lim:
+                r = -lim
+            if r > lim:
+                r = lim
+            rate[k] = r
+    else:
+        rate_setpoint(q, sp, yaw_rate_ff, prm, rate)
+    rate_pid(omega, rate, dt_s, mem, prm, out[O_TORQUE:O_TORQUE + 3])
+    t0, t1, t2 = out[O_TORQUE], out[O_TORQUE + 1], out[O_TORQUE + 2]
     # mixer (mix): non-finite → zeros, saturated; feasible → exact; otherwise the Python priorities
     thr = out[O_ROTORS:O_ROTORS + n]
     cmd = out[O_ROTORS + n:O_ROTORS + 2 * n]
@@ -219,6 +233,8 @@ def clip_commands(out: Arr, n: int) -> None:
 
 
 _SIGNATURES = (
+    (rate_setpoint, (_A1, _A1, _F8, _A1, _A1)),
+    (rate_pid, (_A1, _A1, _F8, _A1, _A1, _A1)),
     (control_step, (_A1, _A1, _A1, types.boolean, _F8, _F8, _F8, _A1, _A1, _A2, _A1, _A1, _A1)),
     (clip_commands, (_A1, types.intp)),
 )

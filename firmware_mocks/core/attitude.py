@@ -16,6 +16,10 @@ ported):
 
 Anti-windup: the integrator is clamped, and while the mixer reported saturation on the previous
 step (``saturated=True``) an integrator update is only kept where it shrinks the integrator.
+
+Both laws are written once, compiled (:mod:`firmware_mocks.core._kernel`: ``rate_setpoint`` and ``rate_pid``);
+the step functions here are their functional face (immutable states in and out), the mock runs them inside
+its one-call control step.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from firmware_mocks.core import _kernel as K
 
 __all__ = [
     "AttitudeParams",
@@ -91,27 +97,14 @@ class AttitudeParams:
 
 
     @functools.cached_property
-    def _floats(self) -> _GainFloats:
-        """The gains as tuples of Python floats (the step functions' float arithmetic)."""
+    def kernel_params(self) -> Vec:
+        """The parameter vector of the compiled loops (:data:`firmware_mocks.core._kernel.P_SIZE`). Treat it as
+        immutable; it is writable only because numba compiles read-only arrays as a type of their own."""
         a = self._arrays
-
-        def t(x: Vec) -> tuple[float, ...]:
-            return tuple(x.tolist())
-
-        return _GainFloats(t(a.k_att_eff), t(a.max_rate), t(a.kp), t(a.ki), t(a.kd), t(a.int_limit),
-                           tuple(tuple(r) for r in a.inertia.tolist()), float(self.yaw_weight))
-
-
-@dataclass(frozen=True)
-class _GainFloats:
-    k_att_eff: tuple[float, ...]
-    max_rate: tuple[float, ...]
-    kp: tuple[float, ...]
-    ki: tuple[float, ...]
-    kd: tuple[float, ...]
-    int_limit: tuple[float, ...]
-    inertia: tuple[tuple[float, ...], ...]
-    yaw_weight: float
+        prm = np.concatenate([a.k_att_eff, a.max_rate, a.kp, a.ki, a.kd, a.int_limit, a.inertia.ravel(),
+                              [float(self.yaw_weight), float(self.d_lpf_hz)]]).astype(float)
+        assert prm.shape == (K.P_SIZE,)
+        return prm
 
 
 @dataclass(frozen=True)
@@ -159,10 +152,11 @@ def attitude_rate_setpoint(
 
     ``yaw_rate_ff`` (rad/s, about world down) is added as a feed-forward; NaN means none.
     A zero or non-finite quaternion gives a zero rate setpoint (never an exception in the loop).
+    The law is :func:`firmware_mocks.core._kernel.rate_setpoint` (the one the mock runs).
     """
-    rate = _rate_setpoint(np.asarray(q_W_B, dtype=float).tolist(), np.asarray(q_sp, dtype=float).tolist(),
-                          float(yaw_rate_ff), params._floats)
-    return np.zeros(3) if rate is None else np.array(rate)
+    rate = np.empty(3)
+    K.rate_setpoint(_vec(q_W_B, 4), _vec(q_sp, 4), float(yaw_rate_ff), params.kernel_params, rate)
+    return rate
 
 
 def rate_step(
@@ -177,33 +171,23 @@ def rate_step(
 
     ``saturated`` is the mixer's flag from the previous step (freezes integrator growth).
     Non-finite inputs or ``dt_s <= 0`` return the unchanged state and zero torque.
+    The law is :func:`firmware_mocks.core._kernel.rate_pid` (the one the mock runs).
     """
-    omega = np.asarray(omega_B, dtype=float).reshape(3).tolist()
-    rate_sp = np.asarray(rate_sp_B, dtype=float).reshape(3).tolist()
-    if not (all(map(math.isfinite, omega)) and all(map(math.isfinite, rate_sp)) and math.isfinite(dt_s)
-            and dt_s > 0):
+    omega, rate_sp = _vec(omega_B, 3), _vec(rate_sp_B, 3)
+    if not (np.isfinite(omega).all() and np.isfinite(rate_sp).all() and math.isfinite(dt_s) and dt_s > 0):
         return state, np.zeros(3)
-    f = params._floats
-    e = [rate_sp[k] - omega[k] for k in range(3)]
-    if state.initialized:
-        alpha = dt_s / (dt_s + 1.0 / (2.0 * math.pi * params.d_lpf_hz))
-        prev = state.omega_prev_B.tolist()
-        filt = state.omega_dot_filt_B.tolist()
-        omega_dot = [filt[k] + alpha * ((omega[k] - prev[k]) / dt_s - filt[k]) for k in range(3)]
-    else:
-        omega_dot = [0.0, 0.0, 0.0]
-    i_old = state.integrator.tolist()
-    i_new = [i_old[k] + f.ki[k] * e[k] * dt_s for k in range(3)]
-    if saturated:
-        i_new = [i_new[k] if abs(i_new[k]) < abs(i_old[k]) else i_old[k] for k in range(3)]
-    i_new = [_clip(i_new[k], f.int_limit[k]) for k in range(3)]
-    acc = [f.kp[k] * e[k] + i_new[k] - f.kd[k] * omega_dot[k] for k in range(3)]
-    j = f.inertia
-    torque = np.array([j[r][0] * acc[0] + j[r][1] * acc[1] + j[r][2] * acc[2] for r in range(3)])
+    mem = np.zeros(K.M_SIZE)
+    mem[K.M_INT:K.M_INT + 3] = state.integrator
+    mem[K.M_OMEGA_PREV:K.M_OMEGA_PREV + 3] = state.omega_prev_B
+    mem[K.M_OMEGA_DOT:K.M_OMEGA_DOT + 3] = state.omega_dot_filt_B
+    mem[K.M_INIT] = 1.0 if state.initialized else 0.0
+    mem[K.M_SAT] = 1.0 if saturated else 0.0
+    torque = np.empty(3)
+    K.rate_pid(omega, rate_sp, float(dt_s), mem, params.kernel_params, torque)
     new_state = AttitudeState(
-        integrator=np.array(i_new),
-        omega_prev_B=np.array(omega),
-        omega_dot_filt_B=np.array(omega_dot),
+        integrator=mem[K.M_INT:K.M_INT + 3].copy(),
+        omega_prev_B=mem[K.M_OMEGA_PREV:K.M_OMEGA_PREV + 3].copy(),
+        omega_dot_filt_B=mem[K.M_OMEGA_DOT:K.M_OMEGA_DOT + 3].copy(),
         initialized=True,
     )
     return new_state, torque
@@ -228,68 +212,6 @@ def attitude_step(
     return new_state, torque, rate_sp
 
 
-# ------------------------------------------------------------------ float arithmetic (private)
-_Q = tuple[float, float, float, float]
-
-
-def _clip(x: float, lim: float) -> float:
-    """``np.clip(x, -lim, lim)`` on one float (NaN passes)."""
-    x = -lim if x < -lim else x
-    return lim if x > lim else x
-
-
-def _unit(q: list[float]) -> _Q | None:
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not math.isfinite(n) or n < 1e-12:
-        return None
-    return w / n, x / n, y / n, z / n
-
-
-def _mul(a: _Q, b: _Q) -> _Q:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def _canonical(q: _Q) -> _Q:
-    return (-q[0], -q[1], -q[2], -q[3]) if q[0] < 0.0 else q
-
-
-def _rate_setpoint(q_in: list[float], qd_in: list[float], yaw_rate_ff: float, f: _GainFloats
-                   ) -> list[float] | None:
-    """:func:`attitude_rate_setpoint` on floats (quat's formulas); None for a zero or non-finite quaternion."""
-    q = _unit(q_in)
-    qd = _unit(qd_in)
-    if q is None or qd is None:
-        return None
-    w, x, y, z = q
-    dw, dx, dy, dz = qd
-    # thrust axes: third columns of R(q), R(qd)
-    u0, u1, u2 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
-    v0, v1, v2 = 2 * (dx * dz + dw * dy), 2 * (dy * dz - dw * dx), 1 - 2 * (dx * dx + dy * dy)
-    c = u0 * v0 + u1 * v1 + u2 * v2
-    if c < -1.0 + 1e-9:
-        q_red = qd
-    else:
-        t = (1.0 + c, u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0)
-        nt = math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2] + t[3] * t[3])
-        q_red = _mul((t[0] / nt, t[1] / nt, t[2] / nt, t[3] / nt), q)
-    rw, rx, ry, rz = q_red
-    q_mix = _canonical(_mul((rw, -rx, -ry, -rz), qd))
-    h = 0.5 * (f.yaw_weight * (2.0 * math.atan2(q_mix[3], q_mix[0])))
-    q_target = _mul(q_red, (math.cos(h), 0.0, 0.0, math.sin(h)))
-    q_e = _canonical(_mul((w, -x, -y, -z), q_target))
-    k = f.k_att_eff
-    rate = [2.0 * k[0] * q_e[1], 2.0 * k[1] * q_e[2], 2.0 * k[2] * q_e[3]]
-    if math.isfinite(yaw_rate_ff):
-        # World down axis expressed in body: third row of R.
-        row = (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
-        rate = [rate[i] + row[i] * yaw_rate_ff for i in range(3)]
-    lim = f.max_rate
-    return [_clip(rate[i], lim[i]) for i in range(3)]
+def _vec(x: ArrayLike, n: int) -> Vec:
+    """``x`` as a C-contiguous float64 vector of ``n`` (ValueError for another size)."""
+    return np.ascontiguousarray(x, dtype=np.float64).reshape(n)

@@ -1,4 +1,6 @@
-"""The mock's compiled control step (firmware_mocks.core._kernel) is the pure core's controller_step."""
+"""The mock's one-call control step (firmware_mocks.core._kernel.control_step) is the pure core's controller_step:
+the same attitude and rate laws (both call the kernel's rate_setpoint and rate_pid), and the kernel's feasible mix
+and thrust-curve inversion give what the Python mixer (firmware_mocks.core.mixer.mix) gives."""
 
 from __future__ import annotations
 
