@@ -651,10 +651,7 @@ class Px4Mock:
             attitude=att, geometry=geom, allow_thrust_increase=p.get_int("MC_AIRMODE") != 0
         )
         self._prm = att.kernel_params
-        b, f_max, curve = geom._mix_arrays
-        self._mix_rows = np.array(b, dtype=float, order="C")
-        self._mix_fmax = np.array(f_max, dtype=float)
-        self._mix_curve = np.array(curve, dtype=float)
+        self._mix_rows, self._mix_fmax, self._mix_curve = geom.kernel_arrays
         self._hold_params = replace(
             self._hold_params, hover_thrust_norm=float(np.clip(p.get_float("MPC_THR_HOVER"), 0.05, 0.95))
         )

@@ -3,12 +3,12 @@
 :func:`rate_setpoint` (the attitude P law) and :func:`rate_pid` (the rate PID with its anti-windup) are the
 one implementation of the attitude and rate loops: :mod:`firmware_mocks.core.attitude`'s functions call them.
 :func:`control_step` is a whole control step in one call, as the mock runs it: collective thrust, rate setpoint
-(or a clipped body-rate setpoint), rate PID, then the mixer's feasible path and the thrust curve (the
-operations of :func:`firmware_mocks.core.mixer.mix` when no rotor saturates) and the mock's output clip of
-the motor commands. A request the mixer cannot meet exactly (its prioritised, saturated path) is left to the
-Python :func:`~firmware_mocks.core.mixer.mix`: :func:`control_step` then returns :data:`MIX_IN_PYTHON` with the
-torque and collective computed. Compiled code is cached on disk (``cache=True``): a process compiles once
-per machine, then loads.
+(or a clipped body-rate setpoint), rate PID, then the mixer's exact allocation (:func:`mix_feasible`, which
+:func:`firmware_mocks.core.mixer.mix` calls too) and the mock's output clip of the motor commands. A request
+the mixer cannot meet exactly (its prioritised, saturated path) is left to the Python
+:func:`~firmware_mocks.core.mixer.mix`: :func:`control_step` then returns :data:`MIX_IN_PYTHON` with the torque
+and collective computed. Compiled code is cached on disk (``cache=True``): a process compiles once per machine,
+then loads.
 
 Memory vector ``mem`` (:data:`M_*`): rate integrator (3), previous body rate (3), filtered angular
 acceleration (3), initialised flag, the mixer's saturation flag of the previous step. Parameter vector
@@ -159,6 +159,35 @@ def rate_pid(omega: Arr, rate: Arr, dt_s: float, mem: Arr, prm: Arr, torque: Arr
 
 
 @njit(cache=True, error_model="numpy")
+def mix_feasible(thrust: float, t0: float, t1: float, t2: float, rows: Arr, f_max: Arr, curve: Arr, thr: Arr,
+                 cmd: Arr) -> bool:
+    """The mixer's exact allocation of a collective ``thrust`` (N) and body torque (N·m): rotor thrusts
+    ``rows @ (thrust, t0, t1, t2)`` into ``thr`` and their motor commands (the thrust curve inverted) into
+    ``cmd``, True; False (``cmd`` unwritten) when the collective is negative or a rotor leaves [0, f_max], which
+    is :func:`firmware_mocks.core.mixer.mix`'s prioritised path. Finite inputs only."""
+    n = f_max.shape[0]
+    feasible = thrust >= 0.0
+    for i in range(n):
+        x = (rows[i, 1] * t0 + rows[i, 2] * t1) + thrust * rows[i, 0] + rows[i, 3] * t2
+        thr[i] = x
+        if not (0.0 <= x <= f_max[i]):
+            feasible = False
+    if not feasible:
+        return False
+    for i in range(n):
+        f = thr[i] / f_max[i]
+        f = 0.0 if f < 0.0 else f
+        f = 1.0 if f > 1.0 else f
+        a = curve[i]
+        b = 1.0 - a
+        den = b + math.sqrt(b * b + 4.0 * a * f)
+        u = 2.0 * f / den if den > 0.0 else 0.0
+        u = 0.0 if u < 0.0 else u
+        cmd[i] = 1.0 if u > 1.0 else u
+    return True
+
+
+@njit(cache=True, error_model="numpy")
 def control_step(q: Arr, omega: Arr, sp: Arr, use_rate: bool, yaw_rate_ff: float, thrust_norm: float,
                  dt_s: float, mem: Arr, prm: Arr, rows: Arr, f_max: Arr, curve: Arr, out: Arr) -> int:
     """One ``controller_step`` + the mock's output clip; updates ``mem`` in place, writes ``out``.
@@ -199,26 +228,10 @@ def control_step(q: Arr, omega: Arr, sp: Arr, use_rate: bool, yaw_rate_ff: float
             thr[i] = 0.0
             cmd[i] = 0.0
         saturated = True
-    else:
-        feasible = thrust >= 0.0
-        for i in range(n):
-            x = (rows[i, 1] * t0 + rows[i, 2] * t1) + thrust * rows[i, 0] + rows[i, 3] * t2
-            thr[i] = x
-            if not (0.0 <= x <= f_max[i]):
-                feasible = False
-        if not feasible:
-            return MIX_IN_PYTHON
-        for i in range(n):
-            f = thr[i] / f_max[i]
-            f = 0.0 if f < 0.0 else f
-            f = 1.0 if f > 1.0 else f
-            a = curve[i]
-            b = 1.0 - a
-            den = b + math.sqrt(b * b + 4.0 * a * f)
-            u = 2.0 * f / den if den > 0.0 else 0.0
-            u = 0.0 if u < 0.0 else u
-            cmd[i] = 1.0 if u > 1.0 else u
+    elif mix_feasible(thrust, t0, t1, t2, rows, f_max, curve, thr, cmd):
         saturated = False
+    else:
+        return MIX_IN_PYTHON
     mem[M_SAT] = 1.0 if saturated else 0.0
     clip_commands(out, n)
     return DONE
@@ -235,6 +248,7 @@ def clip_commands(out: Arr, n: int) -> None:
 _SIGNATURES = (
     (rate_setpoint, (_A1, _A1, _F8, _A1, _A1)),
     (rate_pid, (_A1, _A1, _F8, _A1, _A1, _A1)),
+    (mix_feasible, (_F8, _F8, _F8, _F8, _A2, _A1, _A1, _A1, _A1)),
     (control_step, (_A1, _A1, _A1, types.boolean, _F8, _F8, _F8, _A1, _A1, _A2, _A1, _A1, _A1)),
     (clip_commands, (_A1, types.intp)),
 )

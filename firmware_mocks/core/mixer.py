@@ -27,6 +27,8 @@ from typing import overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from firmware_mocks.core import _kernel as K
+
 __all__ = [
     "Rotor",
     "RotorGeometry",
@@ -99,10 +101,11 @@ class RotorGeometry:
         return _pinv(self), *_rotor_arrays(self)
 
     @functools.cached_property
-    def _mix_floats(self) -> tuple[tuple[tuple[float, ...], ...], tuple[float, ...], tuple[float, ...]]:
-        """:attr:`_mix_arrays` as tuples of Python floats (rows of the pseudo-inverse)."""
+    def kernel_arrays(self) -> tuple[Vec, Vec, Vec]:
+        """:attr:`_mix_arrays` as the compiled mixer takes them (C-contiguous float64). Treat them as immutable;
+        they are writable only because numba compiles read-only arrays as a type of their own."""
         b, f_max, curve = self._mix_arrays
-        return tuple(tuple(r) for r in b.tolist()), tuple(f_max.tolist()), tuple(curve.tolist())
+        return np.array(b, dtype=np.float64, order="C"), np.array(f_max, dtype=np.float64), np.array(curve)
 
     @property
     def max_thrusts_N(self) -> Vec:
@@ -264,15 +267,10 @@ def mix(
         zeros = np.zeros(n)
         return zeros, zeros.copy(), True
 
-    # the same arithmetic on Python floats, row by row (b_t, f_rp = b[:, 1:3] @ tau[:2], f_yaw = b[:, 3] τ_z)
-    thrust = float(thrust_total_N)
-    rows, f_max_l, curve_l = geometry._mix_floats
-    f_rp_l = [r[1] * t0 + r[2] * t1 for r in rows]
-    f_yaw_l = [r[3] * t2 for r in rows]
-    exact_l = [f_rp_l[i] + thrust * rows[i][0] + f_yaw_l[i] for i in range(n)]
-    if thrust_total_N >= 0.0 and all(0.0 <= x <= fm for x, fm in zip(exact_l, f_max_l, strict=True)):
-        # feasible: no priorities needed
-        return np.array(exact_l), _thrust_to_command_floats(exact_l, f_max_l, curve_l), False
+    rows, f_max_k, curve_k = geometry.kernel_arrays
+    thrusts, commands = np.empty(n), np.empty(n)
+    if K.mix_feasible(float(thrust_total_N), t0, t1, t2, rows, f_max_k, curve_k, thrusts, commands):
+        return thrusts, commands, False  # feasible: exact, no priorities needed (the compiled allocation)
 
     tau = np.array([t0, t1, t2])  # the priorities on numpy, as they always were
     b_t = b[:, 0]

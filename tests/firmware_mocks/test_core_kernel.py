@@ -1,6 +1,7 @@
-"""The mock's one-call control step (firmware_mocks.core._kernel.control_step) is the pure core's controller_step:
-the same attitude and rate laws (both call the kernel's rate_setpoint and rate_pid), and the kernel's feasible mix
-and thrust-curve inversion give what the Python mixer (firmware_mocks.core.mixer.mix) gives."""
+"""The mock's one-call control step (firmware_mocks.core._kernel.control_step) composes the flight law as the pure
+core's controller_step does (attitude or rate loop, rate PID with the previous step's saturation flag, the exact
+allocation, or the hand-over to the Python mixer's priorities when a rotor would saturate). The laws themselves are
+checked against their specification in test_core_attitude.py and test_core_mixer.py."""
 
 from __future__ import annotations
 
