@@ -298,7 +298,14 @@ MESSAGE_TYPES: dict[str, type[BusMessage]] = {
 }
 """Key-expression kind (the key with the team prefix and the vehicle index removed) → message type."""
 
-_ENCODER = msgspec.json.Encoder()
+def _numpy_scalar(x: Any) -> Any:
+    """msgspec's hook for what it cannot encode: a numpy scalar as its Python number (same JSON)."""
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"{type(x).__name__} is not a bus message value")
+
+
+_ENCODER = msgspec.json.Encoder(enc_hook=_numpy_scalar)
 _DECODERS: dict[type, tuple[msgspec.json.Decoder[Any], bool]] = {}
 """Per type: its decoder, and whether it has quaternions to check."""
 
@@ -333,9 +340,13 @@ def validate(msg: BusMessage, *, check_finite: bool = True) -> None:
 
 
 def encode(msg: BusMessage) -> bytes:
-    """Validate and serialise to JSON (never puts a NaN on the wire)."""
+    """Validate and serialise to JSON (never puts a NaN on the wire). :class:`MessageError` for a message that
+    cannot be written (a field holding something JSON has no form for), so a publisher refuses it and counts it."""
     validate(msg)
-    return _ENCODER.encode(msg)
+    try:
+        return _ENCODER.encode(msg)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise MessageError(f"{type(msg).__name__}: cannot be encoded: {e}") from None
 
 
 def decode(data: bytes | bytearray | memoryview | str, cls: type[M]) -> M:

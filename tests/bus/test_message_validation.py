@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import msgspec
+import numpy as np
 import pytest
 from test_messages import _examples
 
@@ -93,6 +94,19 @@ def test_list_vectors_are_checked_and_encode_like_tuples() -> None:
     assert bm.encode(good) == bm.encode(bm.ArmCommand(t_ns=1, vehicle=0, joint_torque_Nm=(1.0, -1.0)))
     with pytest.raises(bm.MessageError, match="joint_torque_Nm: non-finite"):
         bm.encode(bm.ArmCommand(t_ns=1, vehicle=0, joint_torque_Nm=[1.0, float("nan")]))  # type: ignore[arg-type]
+
+
+def test_numpy_scalars_encode_as_numbers_and_unencodable_values_are_refused() -> None:
+    plain = bm.ArmCommand(t_ns=5, vehicle=0, joint_torque_Nm=(0.5, -0.25))
+    numpy = bm.ArmCommand(t_ns=5, vehicle=np.int64(0),  # type: ignore[arg-type]
+                          joint_torque_Nm=(np.float64(0.5), np.float32(-0.25)))
+    assert bm.encode(numpy) == bm.encode(plain)
+    pub = TypedPublisher(_Sink(), bm.ArmCommand, "k")
+    odd = bm.ArmCommand(t_ns=5, vehicle=0, joint_torque_Nm=(object(), 1.0))  # type: ignore[arg-type]
+    with pytest.raises(bm.MessageError, match="ArmCommand: cannot be encoded"):
+        bm.encode(odd)
+    assert not pub.put(odd) and pub.refused == 1 and pub._pub.sent == []  # refused and counted, never raised
+    assert pub.put(numpy) and bm.decode(pub._pub.sent[0], bm.ArmCommand).joint_torque_Nm == (0.5, -0.25)
 
 
 def test_header_and_quaternion_checks_on_both_paths() -> None:
