@@ -93,12 +93,18 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             k = bus.keys
             if mav_tap is not None:
                 mav_tap.put = zenoh_put(bus.session)  # the link's MAVLink frames, per tick, for the recorder
+            awaiting = [False]  # a due tick is checking for, or waiting for, its instant's F/T and setpoint
+
+            def on_input(_m: bm.BusMessage) -> None:
+                if awaiting[0]:
+                    wake.notify()  # only then: an F/T sample before its arm state (the usual order) wakes nobody
+
             def on_setpoint(m: bm.VehicleSetpoint) -> None:
                 timer.on_setpoint(m)
-                wake.notify()  # a tick may be waiting for its instant's setpoint
+                on_input(m)
 
             sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=on_setpoint)
-            ft_in = bus.latest(k.ft(vehicle), bm.FtSample, on_update=lambda _m: wake.notify())
+            ft_in = bus.latest(k.ft(vehicle), bm.FtSample, on_update=on_input)
             arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify())
             cmd_out = bus.publisher(k.arm_command(vehicle), bm.ArmCommand)
             status_out = bus.publisher(k.status(vehicle), bm.AgentStatus)
@@ -120,8 +126,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             last_cmd: bm.ArmCommand | None = None
             waiting_since: tuple[int, float] | None = None  # (cue t_ns, monotonic s) of a tick awaiting inputs
             while not stop.is_set():
-                # inputs wake the loop (arm state, F/T, setpoint, datagrams); a tick waiting for its instant's
-                # inputs wakes at the end of its wait at the latest
+                # the arm state and datagrams wake the loop, the F/T sample and the setpoint too while a due tick
+                # waits for them; such a tick wakes at the end of its wait at the latest
                 timeout = 0.1 if waiting_since is None else max(
                     0.0, p.same_instant_wait_s - (time.monotonic() - waiting_since[1]))
                 readable, _, _ = select.select([udp.fileno(), wake.fileno()], [], [], timeout)
@@ -147,6 +153,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                     continue
                 if next_due is not None and arm_latest.t_ns < next_due:
                     continue
+                awaiting[0] = True  # before the check: an input arriving after it wakes the loop
                 if p.same_instant_wait_s > 0 and not _same_instant_inputs(
                         arm_latest.t_ns, ft_in.peek(), sp_in.peek(), sup_period_ns,
                         sup_seen and sup_watch.is_alive("supervisor")):
@@ -157,6 +164,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                     if mono - waiting_since[1] < p.same_instant_wait_s:
                         continue
                     counters["ran_without_same_instant"] += 1
+                awaiting[0] = False
                 waiting_since = None
                 last_tick_ns, last_cue_seq = arm_latest.t_ns, arm_latest.seq
                 c0 = time.perf_counter_ns()
