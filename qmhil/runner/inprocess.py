@@ -42,7 +42,6 @@ the release; the pre-roll's link and wall time are in ``run/end``. Deterministic
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -140,8 +139,7 @@ class VehicleWires:
 def vehicle_wires(sc: Scenario, i: int, bench_rate_integrator: tuple[float, float, float] | None = None
                   ) -> VehicleWires:
     """Agent link, mock autopilot (the SITL mock's configuration, no GCS link) and pipes of vehicle ``i``."""
-    mock = Px4Mock(dataclasses.replace(mock_config(sc, i, bench_rate_integrator=bench_rate_integrator),
-                                       endpoints=("api",)))
+    mock = Px4Mock(mock_config(sc, i, bench_rate_integrator=bench_rate_integrator, gcs=False))
     link = agent_link(i, AGENT_TELEMETRY_HZ)
     return VehicleWires(i, link, mock, LoopbackLink(link, mock, endpoint="api"), MavCodec(i + 1, _SIM_COMPID),
                         StreamFramer(MavCodec(i + 1, _SIM_COMPID, lean=True)))
