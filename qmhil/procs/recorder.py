@@ -52,7 +52,6 @@ from qmhil.recording import recording_metadata as run_metadata
 from qmhil.recording.foxglove import TeamScene
 from qmhil.recording.mavlink import DIRECTIONS, decode_frames, frame_fields, mavlink_spec, mavlink_topic
 from qmhil.recording.topics import SCENE_HZ
-from qmhil.recording.writer import encode
 
 __all__ = ["main", "readback_metadata", "recording_metadata"]
 
@@ -216,12 +215,12 @@ def _write_mavlink(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: T
             continue
         topic = f"{keys.prefix}/{mavlink_topic(batch.vehicle, direction, name)}"
         if topic not in st.registered:
-            spec = mavlink_spec(name, stamp=False)
+            spec = mavlink_spec(name)
             assert spec is not None  # frame_fields knows only the dialect's messages
-            rec.register(topic, TopicSpec(spec.schema_name, spec.schema, stamp=False, metadata={
+            rec.register(topic, TopicSpec(spec.schema_name, spec.schema, metadata={
                 "key": key, "vehicle": str(batch.vehicle), "direction": DIRECTIONS[direction]}))
             st.registered.add(topic)
-        rec.write_raw(topic, encode({"t_ns": t_link_ns, **fields}), t_link_ns, rx_ns)
+        rec.write(topic, t_link_ns, fields, log_time_ns=rx_ns)  # stamped with the frame's link time
         counts["messages"] += 1
         counts["mavlink"] = counts.get("mavlink", 0) + 1
 

@@ -82,12 +82,9 @@ def parse_mavlink_topic(topic: str) -> tuple[int, str, str] | None:
 
 
 @functools.cache
-def mavlink_spec(name: str, *, stamp: bool = True) -> TopicSpec | None:
-    """The channel spec of message ``name`` (``None`` if the dialect has no such message).
-
-    ``stamp``: the writer prepends ``t_ns`` (``qmhil run``); the SITL recorder stores the bus payload, which
-    carries it already.
-    """
+def mavlink_spec(name: str) -> TopicSpec | None:
+    """The channel spec of message ``name`` (``None`` if the dialect has no such message); the writer prepends
+    ``t_ns``."""
     cls = _class_of(name)
     if cls is None:
         return None
@@ -109,7 +106,7 @@ def mavlink_spec(name: str, *, stamp: bool = True) -> TopicSpec | None:
             s = item | {"description": desc}
         props[f.name] = s
     schema = obj(props, title=f"mavlink.{name}", desc=f"MAVLink {name} (id {cls.id}), decoded from the wire")
-    return TopicSpec(f"mavlink.{name}", schema, stamp=stamp)
+    return TopicSpec(f"mavlink.{name}", schema)
 
 
 def mavlink_fields(msg: Any, t_link_ns: int) -> dict[str, Any]:
