@@ -40,7 +40,7 @@ from qmhil.recording.jsonschema import INT, NUM, STR, obj
 from qmhil.recording.writer import TopicSpec
 
 __all__ = ["DIRECTIONS", "FRAMES_VERSION", "MavlinkBusTap", "MavlinkFrames", "decode_frames", "frame_fields",
-           "mavlink_fields", "mavlink_spec", "mavlink_topic", "parse_mavlink_topic", "zenoh_put"]
+           "mavlink_spec", "mavlink_topic", "parse_mavlink_topic", "zenoh_put"]
 
 DIRECTIONS = {"tx": "agent → autopilot", "rx": "autopilot → agent"}
 _HEADER = ("t_link_ns", "mav_seq", "mav_sysid", "mav_compid")
@@ -107,11 +107,6 @@ def mavlink_spec(name: str) -> TopicSpec | None:
         props[f.name] = s
     schema = obj(props, title=f"mavlink.{name}", desc=f"MAVLink {name} (id {cls.id}), decoded from the wire")
     return TopicSpec(f"mavlink.{name}", schema)
-
-
-def mavlink_fields(msg: Any, t_link_ns: int) -> dict[str, Any]:
-    """The recorded payload (without ``t_ns``) of a packed or decoded pymavlink message."""
-    return frame_fields(msg.get_msgbuf(), t_link_ns)[1]
 
 
 def frame_fields(frame: bytes | bytearray, t_link_ns: int) -> tuple[str, dict[str, Any]]:

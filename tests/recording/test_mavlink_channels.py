@@ -4,6 +4,7 @@ SITL recorder's handling of the agent's MAVLink keys."""
 
 import json
 import math
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -23,12 +24,17 @@ from qmhil.recording.mavlink import (
     MavlinkFrames,
     decode_frames,
     frame_fields,
-    mavlink_fields,
     mavlink_spec,
     parse_mavlink_topic,
 )
 from qmhil.recording.topics import schema_for
 from qmhil.recording.writer import encode
+
+
+def mavlink_fields(msg: Any, t_link_ns: int) -> dict[str, Any]:
+    """The recorded payload of a packed or decoded pymavlink message: its frame through frame_fields."""
+    return frame_fields(bytes(msg.get_msgbuf()), t_link_ns)[1]
+
 
 ALL_NAMES = sorted({cls.msgname for cls in M.mavlink_map.values()})
 
