@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qmhil._fastnew import fast_constructor
 from qmhil.link.codec import (
     CodecStats,
     MavCodec,
@@ -52,6 +53,7 @@ from qmhil.link.codec import (
     mavlink,
 )
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, describe_custom_mode, main_mode_of
+from qmhil.rotations import vec_norm
 
 __all__ = [
     "DEFAULT_TELEMETRY_HZ",
@@ -186,6 +188,10 @@ class Telemetry:
     last_error: str | None
 
 
+_new_telemetry = fast_constructor(Telemetry)
+"""Telemetry's constructor (keywords or positions), built per snapshot at the agent rate."""
+
+
 @dataclass
 class _Command:
     tag: str
@@ -277,8 +283,7 @@ class AgentLink:
     def telemetry(self, now_ns: int) -> Telemetry:
         stats = self.codec.stats
         hb_ns = self._hb_ns
-        t = object.__new__(Telemetry)  # frozen: filled below without __init__'s per-field object.__setattr__
-        t.__dict__.update(
+        return _new_telemetry(
             t_ns=now_ns,
             state=self.state,
             link_healthy=self.link_healthy(now_ns),
@@ -306,7 +311,6 @@ class AgentLink:
             setpoints_refused=self.setpoints_refused,
             last_error=self.last_error,
         )
-        return t
 
     def send_attitude_target(
         self,
@@ -321,13 +325,13 @@ class AgentLink:
         non-finite thrust or a non-finite yaw rate.
         """
         try:
-            q = np.ascontiguousarray(q_W_B_desired, dtype=float).reshape(4)
+            q = np.asarray(q_W_B_desired, dtype=float).reshape(4)
         except (ValueError, TypeError):
             return self._refuse("bad_shape")
         q_l = q.tolist()
         if not all(map(math.isfinite, q_l)):
             return self._refuse("nonfinite_quaternion")
-        n = math.sqrt(q.dot(q))  # vec_norm(q), the same number (q: a contiguous float64 vector)
+        n = vec_norm(q)
         if abs(n - 1.0) > self.config.quat_reject_tol:
             return self._refuse("nonunit_quaternion")
         if not math.isfinite(thrust_norm):
@@ -584,7 +588,7 @@ class AgentLink:
             w_l = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
             if all(map(math.isfinite, q_l)) and all(map(math.isfinite, w_l)):
                 q = np.array(q_l)
-                n = math.sqrt(q.dot(q))  # vec_norm(q), the same number (q: a contiguous float64 vector)
+                n = vec_norm(q)
                 if abs(n - 1.0) < 0.01:
                     q /= n
                     self._q, self._omega, self._att_ns = q, np.array(w_l), now_ns
