@@ -1047,7 +1047,7 @@ class Px4Mock:
             self._mem[K.M_SAT] = 1.0 if saturated else 0.0
             out[K.O_ROTORS + n:K.O_ROTORS + 2 * n] = commands
             K.clip_commands(out, n)
-        self._rate_sp = (float(out[0]), float(out[1]), float(out[2]))
+        self._rate_sp = tuple(out[K.O_RATE_SP:K.O_RATE_SP + 3].tolist())  # type: ignore[assignment]
         self.counters.control_steps += 1
         # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did); np.clip's comparisons, so −0.0 stays −0.0
         self._actuators = ActuatorControls(t_ns, tuple(out[K.O_ROTORS + 2 * n:].tolist()), True, self._base_mode())
