@@ -18,9 +18,7 @@ maps each key-expression kind (``"vehicle/setpoint"`` …) to its type.
 from __future__ import annotations
 
 import math
-import types
 import typing
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 import msgspec
@@ -306,8 +304,7 @@ def _numpy_scalar(x: Any) -> Any:
 
 
 _ENCODER = msgspec.json.Encoder(enc_hook=_numpy_scalar)
-_DECODERS: dict[type, tuple[msgspec.json.Decoder[Any], bool]] = {}
-"""Per type: its decoder, and whether it has quaternions to check."""
+_DECODERS: dict[type, msgspec.json.Decoder[Any]] = {}
 
 
 def vec(x: ArrayLike) -> Any:
@@ -327,12 +324,12 @@ def validate(msg: BusMessage, *, check_finite: bool = True) -> None:
         raise MessageError(f"{cls.__name__}: schema version {msg.v}, expected {SCHEMA_VERSION}")
     if msg.t_ns < 0 or msg.seq < 0:
         raise MessageError(f"{cls.__name__}: negative t_ns or seq")
-    plan = _PLANS.get(cls) or _plan_of(cls)
-    if check_finite and not plan.surely_finite(msg):
-        for name in plan.numeric:  # find the field to name (or learn that the quick check was too cautious)
+    numeric, quats = _plan_of(cls)
+    if check_finite:
+        for name in numeric:
             if not _finite(getattr(msg, name)):
                 raise MessageError(f"{cls.__name__}.{name}: non-finite value")
-    for name in plan.quats:
+    for name in quats:
         q = getattr(msg, name)
         n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if not abs(n - 1.0) <= _QUAT_TOL:
@@ -351,16 +348,14 @@ def encode(msg: BusMessage) -> bytes:
 
 def decode(data: bytes | bytearray | memoryview | str, cls: type[M]) -> M:
     """Parse and validate one message of type ``cls``; :class:`MessageError` on anything unusable."""
-    entry = _DECODERS.get(cls)
-    if entry is None:
-        entry = _DECODERS[cls] = (msgspec.json.Decoder(cls), bool(_plan_of(cls).quats))
-    dec, has_quats = entry
+    dec = _DECODERS.get(cls)
+    if dec is None:
+        dec = _DECODERS[cls] = msgspec.json.Decoder(cls)
     try:
         msg = dec.decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
         raise MessageError(f"{cls.__name__}: {e}") from None
-    if has_quats or msg.v != SCHEMA_VERSION or msg.t_ns < 0 or msg.seq < 0:
-        validate(msg, check_finite=False)  # the decoder gave exact types: only these checks are left
+    validate(msg, check_finite=False)  # the decoder gave exact types (JSON has no NaN): header and quaternions
     return msg  # type: ignore[no-any-return]
 
 
@@ -400,81 +395,17 @@ def _finite(value: Any) -> bool:
     return True
 
 
-class _Plan:
-    """How :func:`validate` checks one message type, from its annotations.
-
-    ``numeric``: the fields that can hold a float (a nested struct counts whole), which the scan checks one by
-    one with :func:`_finite` to name the bad one; ``quats``: the quaternion fields. ``surely_finite(msg)`` is
-    the quick check run before the scan, compiled for the type: one sum of every field's own sum, which is
-    finite only if each field passes :func:`_finite` (NaN and ±inf propagate through sums, and a field sum
-    that overflows makes the total overflow). It answers False (so the scan decides) when a value is not of
-    the annotated container type, when a sum raises, and when the total overflows although no field does.
-    """
-
-    def __init__(self, cls: type) -> None:
-        fields = [f for f in msgspec.structs.fields(cls) if f.name not in ("v", "t_ns", "seq")]
-        self.numeric = tuple(f.name for f in fields if _can_hold_float(f.type))
-        self.quats = tuple(f.name for f in fields if f.type == Quat)
-        namespace: dict[str, Any] = {"isfinite": math.isfinite, "SEQ": _SEQUENCES}
-        lines: list[str] = []
-        terms: list[str] = []
-        typed = all(_sum_code(f"m.{f.name}", f.type, lines, terms, namespace)
-                    for f in fields if f.name in self.numeric)  # fmt: skip
-        body = "".join(f"        {line}\n" for line in lines)
-        total = " + ".join(terms) or "0.0"
-        source = (f"def surely_finite(m):\n    try:\n{body}        return isfinite({total})\n"
-                  "    except Exception:\n        return False\n")
-        if not typed:  # an annotation the quick check does not know: always scan
-            source = "def surely_finite(m):\n    return False\n"
-        exec(source, namespace)  # noqa: S102 - code built above from the type's own field names
-        self.source = source
-        self.surely_finite: Callable[[Any], bool] = namespace["surely_finite"]
+_PLANS: dict[type, tuple[tuple[str, ...], tuple[str, ...]]] = {}
 
 
-_PLANS: dict[type, _Plan] = {}
-_SEQUENCES = frozenset({tuple, list})
-"""The containers :func:`_finite` sums (any other value passes it unchecked, or the encoder refuses it)."""
-
-
-def _plan_of(cls: type) -> _Plan:
+def _plan_of(cls: type) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(fields that can hold a float, quaternion fields) of a message type, from its annotations (cached)."""
     plan = _PLANS.get(cls)
     if plan is None:
-        plan = _PLANS[cls] = _Plan(cls)
+        fields = [f for f in msgspec.structs.fields(cls) if f.name not in ("v", "t_ns", "seq")]
+        plan = _PLANS[cls] = (tuple(f.name for f in fields if _can_hold_float(f.type)),
+                              tuple(f.name for f in fields if f.type == Quat))
     return plan
-
-
-def _sum_code(expr: str, tp: Any, lines: list[str], terms: list[str], namespace: dict[str, Any]) -> bool:
-    """Add the quick check's code for one value ``expr`` annotated ``tp``: statements that bind it and
-    return False unless it has the annotated container type, and the term of the total that sums it
-    exactly as :func:`_finite` does. False if ``tp`` has no quick check."""
-    name, struct_name = f"x{len(lines)}", f"T{len(lines)}"
-    origin, args = typing.get_origin(tp), [a for a in typing.get_args(tp) if a is not Ellipsis]
-    if tp is float or tp is int:  # int: a nested struct's counters (_finite checks its every field)
-        terms.append(expr)
-    elif isinstance(tp, type) and issubclass(tp, msgspec.Struct):
-        namespace[struct_name] = tp
-        lines.append(f"{name} = {expr}")
-        lines.append(f"if type({name}) is not {struct_name}: return False")
-        return all(_sum_code(f"{name}.{f.name}", f.type, lines, terms, namespace) for f in msgspec.structs.fields(tp))
-    elif origin in (typing.Union, types.UnionType) and set(args) == {float, type(None)}:
-        lines.append(f"{name} = {expr}")
-        terms.append(f"(0.0 if {name} is None else {name})")
-    elif origin is tuple and args and all(a is float for a in args):
-        lines.append(f"{name} = {expr}")
-        lines.append(f"if type({name}) not in SEQ: return False")
-        terms.append(f"sum({name})")
-    elif origin is tuple and args and all(typing.get_origin(a) is tuple and
-                                          all(b is float or b is Ellipsis for b in typing.get_args(a)) for a in args):
-        lines.append(f"{name} = {expr}")
-        lines.append(f"if type({name}) not in SEQ or not SEQ.issuperset(map(type, {name})): return False")
-        terms.append(f"sum(map(sum, {name}))")
-    elif origin is dict and len(args) == 2 and args[1] is float:
-        lines.append(f"{name} = {expr}")
-        lines.append(f"if type({name}) is not dict: return False")
-        terms.append(f"sum({name}.values())")
-    else:
-        return False
-    return True
 
 
 def _can_hold_float(tp: Any) -> bool:
