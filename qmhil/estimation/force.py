@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from typing import Any, Protocol, TypeVar
+from typing import Any, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
@@ -140,38 +140,62 @@ def constant_rate_model(dt_s: float, q_N2_s3: float) -> tuple[Vec, Vec]:
     return F, Q
 
 
+class _AxisCov(NamedTuple):
+    """One axis' covariance step from one prior covariance, through filterpy, for a tick on which no
+    measurement is gated: per channel (F/T, residual) the innovation variance S (the gate's denominator;
+    NaN if the channel is absent) and the gain K, the symmetrised posterior, and filterpy's predicted
+    covariance (the start of the per-axis path when a measurement is gated)."""
+
+    s_ft: float
+    k0_ft: float
+    k1_ft: float
+    s_res: float
+    k0_res: float
+    k1_res: float
+    P_post: bytes  # ½ (P + Pᵀ) of the posterior, C order
+    finite: bool  # whether the posterior is finite
+    P_stack: Vec  # P_post for the three axes, (3, 2, 2), read-only
+    P_pred: bytes  # filterpy's predicted covariance F P Fᵀ + Q
+    p00_pred: float  # its [0, 0] element
+
+
+# a step's result: the new state, its per-axis covariance bytes, gate counters, and f, ḟ as floats
+_StepOut = tuple[KalmanForceState, tuple[bytes, bytes, bytes], tuple[tuple[int, ...], ...], list[float], list[float]]
+
+
 class KalmanForceEstimator:
     """Kalman force estimator; holds only its parameters (and a filterpy scratch filter)."""
 
     def __init__(self, params: KalmanForceParams | None = None) -> None:
         self.params = params if params is not None else KalmanForceParams()
-        self._F_nominal, self._Q_nominal = constant_rate_model(self.params.dt_nominal_s, self.params.q_N2_s3)
+        p = self.params
+        self._F_nominal, self._Q_nominal = constant_rate_model(p.dt_nominal_s, p.q_N2_s3)
         kf = KalmanFilter(dim_x=2, dim_z=1)
         kf.H = np.array([[1.0, 0.0]])
         kf.F = self._F_nominal.copy()
         kf.Q = self._Q_nominal.copy()
-        kf.R = np.array([[self.params.r_ft_N2]])
+        kf.R = np.array([[p.r_ft_N2]])
         # the measurement is scalar per axis: S is 1 × 1 and its inverse the reciprocal (np.linalg.inv
         # of a 1 × 1 gives the same number, through LAPACK); filterpy lets the inverse be replaced
         kf.inv = _inv_1x1
         self._kf = kf
         # constant matrices, built once instead of at every step (R as filterpy would build it from a scalar)
-        p = self.params
         self._P0 = np.diag([p.p0_f_N2, p.p0_fdot_N2_s2])
         self._R = {p.r_ft_N2: np.eye(1) * p.r_ft_N2, p.r_residual_N2: np.eye(1) * p.r_residual_N2}
-        # filterpy's covariance results by the exact bits of their input covariance (see _shared_cov)
-        self._shared_memo: dict[Any, Any] = {}
-        self._predict_memo: dict[bytes, tuple[bytes, float]] = {}
-        self._update_memo: dict[tuple[bytes, float], tuple[float, float, bytes, float, tuple[bytes, bool]]] = {}
-        self._sym_memo: dict[bytes, tuple[bytes, bool]] = {}
         self._P0_bytes, self._P0_00 = self._P0.tobytes(), float(self._P0[0, 0])
+        self._P0_sym = _symmetrised(self._P0_bytes)[0]
         self._F_nominal_floats = self._F_nominal.tolist()
-        self._gated_arrays: dict[tuple[tuple[int, ...], ...], Vec] = {}
         self._x0 = np.zeros((2, 1))
         self._x0.flags.writeable = False
-        # the state this estimator returned last, with its covariance bytes, gate counters and floats
-        self._last: tuple[KalmanForceState, bytes, tuple[tuple[int, ...], ...], tuple[float, ...],
-                          tuple[float, ...]] | None = None
+        # filterpy's covariance steps for the nominal step by the prior's exact bits, one memo per
+        # combination of channels present (F/T, residual); shared by the estimators of the same model
+        model = (p.dt_nominal_s, p.q_N2_s3, p.r_ft_N2, p.r_residual_N2)
+        self._axis_memos = {channels: _AXIS_MEMOS.setdefault((*model, *channels), {})
+                            for channels in ((False, False), (True, False), (False, True), (True, True))}
+        self._gated_arrays: dict[tuple[tuple[int, ...], ...], Vec] = {}
+        # the state this estimator returned last, with its per-axis covariance bytes, gate counters and floats
+        self._last: tuple[KalmanForceState, tuple[bytes, bytes, bytes], tuple[tuple[int, ...], ...],
+                          tuple[float, ...], tuple[float, ...]] | None = None
 
     def init_state(self) -> KalmanForceState:
         p = self.params
@@ -210,130 +234,64 @@ class KalmanForceEstimator:
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
         p = self.params
-        nominal = math.isclose(dt_s, p.dt_nominal_s, rel_tol=1e-9, abs_tol=0.0)
-        if nominal:
+        memo: dict[bytes, _AxisCov] | None
+        if math.isclose(dt_s, p.dt_nominal_s, rel_tol=1e-9, abs_tol=0.0):
             F, Q = self._F_nominal, self._Q_nominal
+            (f00, f01), (f10, f11) = self._F_nominal_floats
+            memo = self._axis_memos[z_ft is not None, z_res is not None]
         else:
             F, Q = constant_rate_model(dt_s, p.q_N2_s3)
+            (f00, f01), (f10, f11) = F.tolist()
+            memo = None
         last = self._last
         if last is not None and last[0] is state:  # the state this estimator returned last: its floats and bytes
-            _, P_bytes, gated_in_row, f_old, fdot_old = last
+            _, P_axes, gated, f_old, fdot_old = last
         else:
             P_bytes = np.ascontiguousarray(state.P, dtype=np.float64).tobytes()
-            gated_in_row = tuple(tuple(row) for row in state.gated_in_row.tolist())
+            P_axes = (P_bytes[0:32], P_bytes[32:64], P_bytes[64:96])
+            gated = tuple(tuple(row) for row in state.gated_in_row.tolist())
             f_old, fdot_old = tuple(state.f_W.tolist()), tuple(state.fdot_W.tolist())
-        n_nonfinite = state.n_nonfinite + n_bad
-        out = None
-        if gated_in_row == _NOT_GATED:
-            out = self._shared_covariance_step(state, P_bytes, f_old, fdot_old, F, Q, nominal, z_ft, z_res,
-                                               n_nonfinite)
-        if out is None:
-            out = self._per_axis_step(state, P_bytes, gated_in_row, f_old, fdot_old, F, Q, nominal, z_ft, z_res,
-                                      n_nonfinite)
-        new_state, P_new, gated_new, f_new, fdot_new = out
-        self._last = (new_state, P_new, gated_new, tuple(f_new), tuple(fdot_new))
-        return new_state, f_new, fdot_new
-
-    def _per_axis_step(
-        self,
-        state: KalmanForceState,
-        P_bytes: bytes,
-        gated: tuple[tuple[int, ...], ...],
-        f_old: tuple[float, ...],
-        fdot_old: tuple[float, ...],
-        F: Vec,
-        Q: Vec,
-        nominal: bool,
-        z_ft: list[float] | None,
-        z_res: list[float] | None,
-        n_nonfinite: int,
-    ) -> tuple[KalmanForceState, bytes, tuple[tuple[int, ...], ...], list[float], list[float]]:
-        """Each axis on its own: predict, then per measurement the gate, a reset after too many gated
-        samples in a row, and the update. The covariances go through filterpy (:meth:`_predict_cov`,
-        :meth:`_update_cov`, handled as their bytes); the state vector's arithmetic is filterpy's on floats."""
-        p = self.params
-        (f00, f01), (f10, f11) = self._F_nominal_floats if nominal else F.tolist()
-        f_new = [0.0, 0.0, 0.0]
-        fdot_new = [0.0, 0.0, 0.0]
-        parts = []
-        gated_in_row = [list(gated[0]), list(gated[1])]
-        n_gated = state.n_gated
-        gate = p.gate_nis
-        reacquire = p.reacquire_after_n
-        channels = ((0, z_ft, p.r_ft_N2), (1, z_res, p.r_residual_N2))
-        for axis in range(3):
-            x0, x1 = f_old[axis], fdot_old[axis]
-            x0, x1 = f00 * x0 + f01 * x1, f10 * x0 + f11 * x1  # x = F x
-            P, p00 = self._predict_cov(P_bytes[32 * axis:32 * axis + 32], F, Q, nominal)
-            sym: tuple[bytes, bool] | None = None  # the symmetrised P and whether it is finite, if known
-            for channel, z, r in channels:
-                if z is None:
-                    continue
-                innovation = z[axis] - x0
-                s = p00 + r
-                if gate is not None and innovation * innovation / s > gate:
-                    row = gated_in_row[channel]
-                    row[axis] += 1
-                    if row[axis] < reacquire:
-                        n_gated += 1
-                        continue
-                    # The gate has fired too often in a row: the force has changed, not spiked.
-                    P, p00 = self._P0_bytes, self._P0_00
-                gated_in_row[channel][axis] = 0
-                k0, k1, P, p00, sym = self._update_cov(P, r)
-                y = z[axis] - x0
-                x0, x1 = x0 + k0 * y, x1 + k1 * y  # x = x + K y
-            P_sym, finite = sym if sym is not None else self._symmetrised(P)
-            if not (math.isfinite(x0) and math.isfinite(x1) and finite):  # pragma: no cover - defensive
-                x0, x1 = f_old[axis], fdot_old[axis]
-                P_sym = self._symmetrised(self._P0_bytes)[0]
-            f_new[axis], fdot_new[axis] = x0, x1
-            parts.append(P_sym)
-
-        P_new = b"".join(parts)
-        gated_new = (tuple(gated_in_row[0]), tuple(gated_in_row[1]))
-        gated_arr = self._gated_arrays.get(gated_new)
-        if gated_arr is None:
-            gated_arr = _frozen(np.array(gated_new, dtype=np.int64))
-            _memo_put(self._gated_arrays, gated_new, gated_arr)
-        new_state = _new_kalman_state(
-            _frozen_floats(f_new),
-            _frozen_floats(fdot_new),
-            np.frombuffer(P_new, dtype=np.float64).reshape(3, 2, 2),  # read-only (bytes)
-            gated_arr,
-            n_nonfinite,
-            n_gated,
-        )
-        return new_state, P_new, gated_new, f_new, fdot_new
-
-    def _shared_covariance_step(
-        self,
-        state: KalmanForceState,
-        P_bytes: bytes,
-        f: tuple[float, ...],
-        fdot: tuple[float, ...],
-        F: Vec,
-        Q: Vec,
-        nominal: bool,
-        z_ft: list[float] | None,
-        z_res: list[float] | None,
-        n_nonfinite: int,
-    ) -> tuple[KalmanForceState, bytes, tuple[tuple[int, ...], ...], list[float], list[float]] | None:
-        """The common case: the three axes share one model, one R and (while no axis has been gated) one
-        covariance, so one gain serves all three. Returns None when an axis needs the per-axis path
-        (gating, a reset, or diverged covariances)."""
-        cov = self._shared_cov(P_bytes, F, Q, nominal, z_ft is not None, z_res is not None)
-        if cov is None:
-            return None
-        gains, P_stack, P_stack_bytes, P_finite = cov
-        (f00, f01), (f10, f11) = self._F_nominal_floats if nominal else F.tolist()
-        a0, a1, a2 = f
-        b0, b1, b2 = fdot
-        # the predicted state of every axis
+        # the predicted state of every axis, x = F x (filterpy's arithmetic, on floats)
+        a0, a1, a2 = f_old
+        b0, b1, b2 = fdot_old
         x0 = [f00 * a0 + f01 * b0, f00 * a1 + f01 * b1, f00 * a2 + f01 * b2]
         x1 = [f10 * a0 + f11 * b0, f10 * a1 + f11 * b1, f10 * a2 + f11 * b2]
+        n_nonfinite = state.n_nonfinite + n_bad
+        out = None
+        if gated == _NOT_GATED:
+            out = self._shared_step(state, P_axes, x0, x1, F, Q, memo, z_ft, z_res, n_nonfinite)
+        if out is None:
+            out = self._per_axis_step(state, P_axes, gated, f_old, fdot_old, x0, x1, F, Q, memo, z_ft, z_res,
+                                      n_nonfinite)
+        new_state, P_axes_new, gated_new, f_new, fdot_new = out
+        self._last = (new_state, P_axes_new, gated_new, tuple(f_new), tuple(fdot_new))
+        return new_state, f_new, fdot_new
+
+    def _shared_step(
+        self,
+        state: KalmanForceState,
+        P_axes: tuple[bytes, bytes, bytes],
+        x0: list[float],
+        x1: list[float],
+        F: Vec,
+        Q: Vec,
+        memo: dict[bytes, _AxisCov] | None,
+        z_ft: list[float] | None,
+        z_res: list[float] | None,
+        n_nonfinite: int,
+    ) -> _StepOut | None:
+        """The common case: the three axes share one model, one R and (while no axis has been gated) one
+        covariance, so one gain serves all three; ``x0``, ``x1`` is the predicted state. Returns None when
+        an axis needs the per-axis path (gating, a reset, or diverged covariances).
+
+        After a gated sample the axes' covariances differ, then re-converge along the same Riccati
+        recursion: they share again (axis 0's covariance) once they agree to 1e-9 (relative)."""
+        P_a, P_b, P_c = P_axes
+        if not (P_a == P_b == P_c or _agree(P_a, P_b, P_c)):
+            return None
+        cov = self._axis_cov(P_a, F, Q, memo, z_ft is not None, z_res is not None)
         gate = self.params.gate_nis
-        for z, (s_cov, k0, k1) in ((z_ft, gains[0]), (z_res, gains[1])):
+        for z, s_cov, k0, k1 in ((z_ft, cov[0], cov[1], cov[2]), (z_res, cov[3], cov[4], cov[5])):
             if z is None:
                 continue
             e0, e1, e2 = z[0] - x0[0], z[1] - x0[1], z[2] - x0[2]
@@ -342,101 +300,172 @@ class KalmanForceEstimator:
             x0 = [x0[0] + k0 * e0, x0[1] + k0 * e1, x0[2] + k0 * e2]
             x1 = [x1[0] + k1 * e0, x1[1] + k1 * e1, x1[2] + k1 * e2]
         isfinite = math.isfinite
-        if not (P_finite and isfinite(x0[0]) and isfinite(x0[1]) and isfinite(x0[2])
+        if not (cov.finite and isfinite(x0[0]) and isfinite(x0[1]) and isfinite(x0[2])
                 and isfinite(x1[0]) and isfinite(x1[1]) and isfinite(x1[2])):  # pragma: no cover
             return None
         new_state = _new_kalman_state(
-            _frozen_floats(x0), _frozen_floats(x1), P_stack, state.gated_in_row, n_nonfinite, state.n_gated
+            _frozen_floats(x0), _frozen_floats(x1), cov.P_stack, state.gated_in_row, n_nonfinite, state.n_gated
         )
-        return new_state, P_stack_bytes, _NOT_GATED, x0, x1
+        P_post = cov.P_post
+        return new_state, (P_post, P_post, P_post), _NOT_GATED, x0, x1
 
-    def _shared_cov(
-        self, P_bytes: bytes, F: Vec, Q: Vec, nominal: bool, has_ft: bool, has_res: bool
-    ) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bytes, bool] | None:
-        """The shared path's covariance part, through filterpy: None if the axes' covariances (the bytes
-        of the (3, 2, 2) stack) differ, else per measurement channel (F/T, residual) the innovation variance
-        S and the gain K, the posterior covariance stacked for the three axes (read-only, and its bytes) and
-        whether it is finite.
+    def _per_axis_step(
+        self,
+        state: KalmanForceState,
+        P_axes: tuple[bytes, bytes, bytes],
+        gated: tuple[tuple[int, ...], ...],
+        f_old: tuple[float, ...],
+        fdot_old: tuple[float, ...],
+        x0_pred: list[float],
+        x1_pred: list[float],
+        F: Vec,
+        Q: Vec,
+        memo: dict[bytes, _AxisCov] | None,
+        z_ft: list[float] | None,
+        z_res: list[float] | None,
+        n_nonfinite: int,
+    ) -> _StepOut:
+        """Each axis on its own, from its predicted state ``x0_pred``, ``x1_pred``: an axis none of whose
+        measurements is gated takes its (memoised) covariance step as in the shared path; the others go
+        through :meth:`_gated_axis`."""
+        gate = self.params.gate_nis
+        has_ft, has_res = z_ft is not None, z_res is not None
+        isfinite = math.isfinite
+        f_new = [0.0, 0.0, 0.0]
+        fdot_new = [0.0, 0.0, 0.0]
+        parts = [b"", b"", b""]
+        gated_in_row = [list(gated[0]), list(gated[1])]
+        n_gated = state.n_gated
+        for axis in range(3):
+            x0, x1 = x0_pred[axis], x1_pred[axis]
+            cov = self._axis_cov(P_axes[axis], F, Q, memo, has_ft, has_res)
+            accepted = True
+            if z_ft is not None:
+                y = z_ft[axis] - x0
+                if gate is not None and y * y / cov.s_ft > gate:
+                    accepted = False
+                else:
+                    x0, x1 = x0 + cov.k0_ft * y, x1 + cov.k1_ft * y  # x = x + K y
+            if accepted and z_res is not None:
+                y = z_res[axis] - x0
+                if gate is not None and y * y / cov.s_res > gate:
+                    accepted = False
+                else:
+                    x0, x1 = x0 + cov.k0_res * y, x1 + cov.k1_res * y
+            if accepted and cov.finite and isfinite(x0) and isfinite(x1):
+                if has_ft:
+                    gated_in_row[0][axis] = 0
+                if has_res:
+                    gated_in_row[1][axis] = 0
+                parts[axis] = cov.P_post
+            else:
+                x0, x1, parts[axis], n_gated = self._gated_axis(
+                    axis, cov, x0_pred[axis], x1_pred[axis], f_old, fdot_old, z_ft, z_res, gated_in_row, n_gated
+                )
+            f_new[axis], fdot_new[axis] = x0, x1
 
-        The gain and the covariance do not depend on the measurements or the state, only on the prior
-        covariance: for the nominal step the answer is memoised by the prior's exact bits, so filterpy
-        runs while the Riccati recursion moves (after start-up or a reset) and not once it has reached
-        its fixed point, where every tick would recompute the same numbers."""
-        key = (P_bytes, has_ft, has_res) if nominal else None
-        if key is not None:
-            hit = self._shared_memo.get(key, _MISS)
-            if hit is not _MISS:
-                return hit  # type: ignore[no-any-return]
-        # after a gated sample the axes' covariances differ, then re-converge along the same Riccati
-        # recursion: share again once they agree to 1e-9 (relative)
-        P_all = _STACK.unpack(P_bytes)
-        a0 = P_all[0:4]
-        tol = 1e-12 + 1e-9 * max(abs(a0[0]), abs(a0[1]), abs(a0[2]), abs(a0[3]))
-        result: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], Vec, bytes, bool] | None = None
-        if all(abs(P_all[i] - a0[i % 4]) <= tol for i in range(4, 12)):
-            # filterpy's predict and update of axis 0's covariance (the per-axis path's memoised calls)
-            p = self.params
-            P, p00 = self._predict_cov(P_bytes[:32], F, Q, nominal)
-            sym: tuple[bytes, bool] | None = None
-            gains = [(math.nan, 0.0, 0.0), (math.nan, 0.0, 0.0)]
-            for channel, (present, r) in enumerate(((has_ft, p.r_ft_N2), (has_res, p.r_residual_N2))):
-                if not present:
+        gated_new = (tuple(gated_in_row[0]), tuple(gated_in_row[1]))
+        gated_arr = self._gated_arrays.get(gated_new)
+        if gated_arr is None:
+            gated_arr = _frozen(np.array(gated_new, dtype=np.int64))
+            _memo_put(self._gated_arrays, gated_new, gated_arr)
+        P_a, P_b, P_c = parts
+        new_state = _new_kalman_state(
+            _frozen_floats(f_new),
+            _frozen_floats(fdot_new),
+            np.frombuffer(P_a + P_b + P_c, dtype=np.float64).reshape(3, 2, 2),  # read-only (bytes)
+            gated_arr,
+            n_nonfinite,
+            n_gated,
+        )
+        return new_state, (P_a, P_b, P_c), gated_new, f_new, fdot_new
+
+    def _gated_axis(
+        self,
+        axis: int,
+        cov: _AxisCov,
+        x0: float,
+        x1: float,
+        f_old: tuple[float, ...],
+        fdot_old: tuple[float, ...],
+        z_ft: list[float] | None,
+        z_res: list[float] | None,
+        gated_in_row: list[list[int]],
+        n_gated: int,
+    ) -> tuple[float, float, bytes, int]:
+        """One axis from its predicted state and covariance, per measurement: the gate, a reset after too
+        many gated samples in a row, and filterpy's update. Updates ``gated_in_row``; returns the posterior
+        state, covariance (symmetrised) and the count of gated samples."""
+        p = self.params
+        gate = p.gate_nis
+        P, p00 = cov.P_pred, cov.p00_pred
+        for channel, z, r in ((0, z_ft, p.r_ft_N2), (1, z_res, p.r_residual_N2)):
+            if z is None:
+                continue
+            innovation = z[axis] - x0
+            s = p00 + r
+            if gate is not None and innovation * innovation / s > gate:
+                row = gated_in_row[channel]
+                row[axis] += 1
+                if row[axis] < p.reacquire_after_n:
+                    n_gated += 1
                     continue
-                s_cov = p00 + r
-                k0, k1, P, p00, sym = self._update_cov(P, r)
-                gains[channel] = (s_cov, k0, k1)
-            P_sym, finite = sym if sym is not None else self._symmetrised(P)
-            P_stack_bytes = P_sym * 3
-            P_stack = np.frombuffer(P_stack_bytes, dtype=np.float64).reshape(3, 2, 2)  # read-only (bytes)
-            result = ((gains[0], gains[1]), P_stack, P_stack_bytes, finite)
-        if key is not None:
-            _memo_put(self._shared_memo, key, result)
-        return result
+                # The gate has fired too often in a row: the force has changed, not spiked.
+                P, p00 = self._P0_bytes, self._P0_00
+            gated_in_row[channel][axis] = 0
+            k0, k1, P, p00 = self._filterpy_update(P, r)
+            y = z[axis] - x0
+            x0, x1 = x0 + k0 * y, x1 + k1 * y  # x = x + K y
+        P_sym, finite = _symmetrised(P)
+        if not (math.isfinite(x0) and math.isfinite(x1) and finite):  # pragma: no cover - defensive
+            x0, x1, P_sym = f_old[axis], fdot_old[axis], self._P0_sym
+        return x0, x1, P_sym, n_gated
 
-    def _predict_cov(self, P: bytes, F: Vec, Q: Vec, nominal: bool) -> tuple[bytes, float]:
-        """filterpy's predicted covariance F P Fᵀ + Q of the 2 × 2 covariance with bytes ``P``: its bytes and
-        its [0, 0] element (memoised for the nominal step)."""
-        if nominal and (hit := self._predict_memo.get(P)) is not None:
+    def _axis_cov(
+        self, P: bytes, F: Vec, Q: Vec, memo: dict[bytes, _AxisCov] | None, has_ft: bool, has_res: bool
+    ) -> _AxisCov:
+        """filterpy's covariance step of one axis from the prior covariance with bytes ``P``: predict, then
+        update with each channel present (see :class:`_AxisCov`).
+
+        The gains and covariances do not depend on the measurements or the state, only on the prior
+        covariance: for the nominal step they are memoised by the prior's exact bits (``memo``), so
+        filterpy runs while the Riccati recursion moves (after start-up, a gated sample or a reset) and
+        not once it has reached its fixed point, where every tick would recompute the same numbers."""
+        if memo is not None and (hit := memo.get(P)) is not None:
             return hit
         kf = self._kf
         kf.x = self._x0  # filterpy rebinds x and P, never writes into them
         kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2)
         kf.predict(F=F, Q=Q)
-        out = kf.P
-        result = (out.tobytes(), float(out[0, 0]))
-        if nominal:
-            _memo_put(self._predict_memo, P, result)
+        P_pred, p00_pred = kf.P.tobytes(), float(kf.P[0, 0])
+        p = self.params
+        P_post, p00 = P_pred, p00_pred
+        s_ft = s_res = math.nan
+        k0_ft = k1_ft = k0_res = k1_res = 0.0
+        if has_ft:
+            s_ft = p00 + p.r_ft_N2
+            k0_ft, k1_ft, P_post, p00 = self._filterpy_update(P_post, p.r_ft_N2)
+        if has_res:
+            s_res = p00 + p.r_residual_N2
+            k0_res, k1_res, P_post, p00 = self._filterpy_update(P_post, p.r_residual_N2)
+        P_sym, finite = _symmetrised(P_post)
+        P_stack = np.frombuffer(P_sym * 3, dtype=np.float64).reshape(3, 2, 2)  # read-only (bytes)
+        result = _AxisCov(s_ft, k0_ft, k1_ft, s_res, k0_res, k1_res, P_sym, finite, P_stack, P_pred, p00_pred)
+        if memo is not None:
+            _memo_put(memo, P, result)
         return result
 
-    def _update_cov(self, P: bytes, r: float) -> tuple[float, float, bytes, float, tuple[bytes, bool]]:
-        """filterpy's gain (2 floats) and posterior covariance (bytes, [0, 0] element, and as
-        :meth:`_symmetrised`) of a scalar measurement of variance ``r`` on the covariance with bytes ``P``
-        (memoised)."""
-        key = (P, r)
-        if (hit := self._update_memo.get(key)) is not None:
-            return hit
+    def _filterpy_update(self, P: bytes, r: float) -> tuple[float, float, bytes, float]:
+        """filterpy's gain (2 floats) and posterior covariance (bytes and [0, 0] element) of a scalar
+        measurement of variance ``r`` on the covariance with bytes ``P``."""
         kf = self._kf
         kf.x = self._x0
         kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2)
+        kf.R = self._R[r]
         # z = 0 (a float: filterpy deep-copies z); the gain and covariance do not depend on it
-        kf.update(0.0, R=self._R[r], H=kf.H)
+        kf.update(0.0, H=kf.H)
         (k0,), (k1,) = kf.K.tolist()
-        out = kf.P.tobytes()
-        result = (k0, k1, out, _COV.unpack(out)[0], self._symmetrised(out))
-        _memo_put(self._update_memo, key, result)
-        return result
-
-    def _symmetrised(self, P: bytes) -> tuple[bytes, bool]:
-        """½ (P + Pᵀ) as bytes, and whether P is finite (memoised). On floats: numpy's elementwise
-        arithmetic, the same IEEE operations."""
-        if (hit := self._sym_memo.get(P)) is not None:
-            return hit
-        a00, a01, a10, a11 = _COV.unpack(P)
-        s01 = 0.5 * (a01 + a10)
-        result = (_COV.pack(0.5 * (a00 + a00), s01, 0.5 * (a10 + a01), 0.5 * (a11 + a11)),
-                  math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a10) and math.isfinite(a11))
-        _memo_put(self._sym_memo, P, result)
-        return result
+        return k0, k1, kf.P.tobytes(), float(kf.P[0, 0])
 
 
 # --------------------------------------------------------------------------------------------------
@@ -539,18 +568,41 @@ def _frozen_floats(values: list[float]) -> Vec:
 
 _new_kalman_state = fast_constructor(KalmanForceState)
 _new_lowpass_state = fast_constructor(LowPassForceState)
-_MISS = object()
 _V3 = struct.Struct("=3d")
 _COV = struct.Struct("=4d")  # one axis' 2 × 2 covariance, C order
-_STACK = struct.Struct("=12d")  # the (3, 2, 2) stack
 _NOT_GATED = ((0, 0, 0), (0, 0, 0))
 _MEMO_MAX = 50_000  # entries per memo; a transient of the Riccati recursion takes a few hundred
+# the Kalman estimators' covariance-step memos by model (nominal dt, q, R of F/T and residual) and channels
+# present: the steps are pure functions of these and the prior covariance, so estimators share them
+_AXIS_MEMOS: dict[tuple[float, float, float, float, bool, bool], dict[bytes, Any]] = {}
 
 
 def _memo_put(memo: dict[Any, Any], key: Any, value: Any) -> None:
     if len(memo) >= _MEMO_MAX:
         memo.clear()
     memo[key] = value
+
+
+def _symmetrised(P: bytes) -> tuple[bytes, bool]:
+    """½ (P + Pᵀ) of the 2 × 2 covariance with bytes ``P``, as bytes, and whether P is finite. On floats:
+    numpy's elementwise arithmetic, the same IEEE operations."""
+    a00, a01, a10, a11 = _COV.unpack(P)
+    s01 = 0.5 * (a01 + a10)
+    return (_COV.pack(0.5 * (a00 + a00), s01, 0.5 * (a10 + a01), 0.5 * (a11 + a11)),
+            math.isfinite(a00) and math.isfinite(a01) and math.isfinite(a10) and math.isfinite(a11))
+
+
+def _agree(P_a: bytes, P_b: bytes, P_c: bytes) -> bool:
+    """Whether the 2 × 2 covariances with bytes ``P_b`` and ``P_c`` agree with ``P_a`` elementwise to
+    1e-9 relative to ``P_a``'s largest element (+ 1e-12 absolute); NaN never agrees."""
+    a00, a01, a10, a11 = _COV.unpack(P_a)
+    tol = 1e-12 + 1e-9 * max(abs(a00), abs(a01), abs(a10), abs(a11))
+    for P in (P_b, P_c):
+        b00, b01, b10, b11 = _COV.unpack(P)
+        if not (abs(b00 - a00) <= tol and abs(b01 - a01) <= tol and abs(b10 - a10) <= tol
+                and abs(b11 - a11) <= tol):
+            return False
+    return True
 
 
 def _finite_or_none(meas: ArrayLike | None) -> tuple[list[float] | None, int]:
