@@ -72,6 +72,7 @@ from firmware_mocks.px4_params import (
     decode_param_value,
     encode_param_value,
 )
+from qmhil._fastnew import fast_constructor
 from qmhil.link.codec import MavCodec, SigningConfig, complete_frames_prefix, mavlink
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, custom_mode
 
@@ -97,6 +98,7 @@ _ACCEL_MAX = 1e4
 _EARTH_R = 6_378_137.0
 _SP_MAX_GAP_NS = 500_000_000  # ≥ 2 Hz proof of life
 _FORCE_MAGIC = 21196
+_ZEROS16 = (0.0,) * 16
 
 M = mavlink
 
@@ -255,6 +257,10 @@ class ActuatorControls:
         return list(self.motor_commands_u[:16]) + [0.0] * (16 - min(16, len(self.motor_commands_u)))
 
 
+_new_estimate = fast_constructor(VehicleEstimate)
+_new_actuators = fast_constructor(ActuatorControls)
+
+
 @dataclass(frozen=True)
 class MockEvent:
     """Something a recorder should keep: mode changes, arming, failsafes, rejections."""
@@ -401,6 +407,8 @@ class Px4Mock:
             self._link(name)
         self._sim_codec = MavCodec(cfg.sysid, cfg.compid, lean=True)
         self._sim_pending = b""
+        self._home = (cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_m, math.cos(math.radians(cfg.home_lat_deg)))
+        """Home latitude (deg), longitude (deg), altitude (m) and the cosine of its latitude (the estimator's)."""
 
         self.nav_state = NavState.HOLD
         self.armed = False
@@ -527,7 +535,8 @@ class Px4Mock:
 
     def receive_sim(self, data: bytes, now_ns: int | None = None) -> None:
         """Bytes from the simulator (TCP stream). Lockstep: each HIL_SENSOR runs the mock once."""
-        buf = self._sim_pending + bytes(data)
+        pending = self._sim_pending
+        buf = pending + data if pending else (data if type(data) is bytes else bytes(data))
         cut = complete_frames_prefix(buf)
         self._sim_pending = buf[cut:]
         if len(self._sim_pending) > 4096:  # garbage that never completes
@@ -1047,10 +1056,11 @@ class Px4Mock:
             self._mem[K.M_SAT] = 1.0 if saturated else 0.0
             out[K.O_ROTORS + n:K.O_ROTORS + 2 * n] = commands
             K.clip_commands(out, n)
-        self._rate_sp = tuple(out[K.O_RATE_SP:K.O_RATE_SP + 3].tolist())  # type: ignore[assignment]
+        o = out.tolist()
+        self._rate_sp = tuple(o[K.O_RATE_SP:K.O_RATE_SP + 3])  # type: ignore[assignment]
         self.counters.control_steps += 1
         # NaN → 0; ±inf clip to 1 / 0 (as nan_to_num did); np.clip's comparisons, so −0.0 stays −0.0
-        self._actuators = ActuatorControls(t_ns, tuple(out[K.O_ROTORS + 2 * n:].tolist()), True, self._base_mode())
+        self._actuators = _new_actuators(t_ns, tuple(o[K.O_ROTORS + 2 * n:]), True, self._base_mode(), True)
 
     def _current_setpoint(self, t_ns: int, e: VehicleEstimate) -> _Setpoint:
         if self.nav_state == NavState.OFFBOARD and self._offboard_sp is not None:
@@ -1200,41 +1210,52 @@ class Px4Mock:
         are Python floats, integer fields ints)."""
         mid = msg.get_msgId()
         if mid == M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-            t_ns = msg.time_usec * 1000
-            q_l = list(msg.attitude_quaternion)
-            if math.fsum(x * x for x in q_l) < 1e-24:  # no attitude at all (NaN compares false: handled below)
-                self.counters.sim_refused += 1
-                return
-            p_l = self._ned_from_geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-            v_l = [msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01]
-            prev = self._estimate
-            accel = (prev.accel_B if prev is not None else
-                     np.array([float(msg.xacc), float(msg.yacc), float(msg.zacc)]) * (_G / 1000.0))
-            q = np.array(q_l)
-            if all(map(math.isfinite, q_l + p_l + v_l)):
-                p, v = self._fuse_position(t_ns, q_l, p_l, v_l, accel.tolist())
-            else:
-                p, v = np.array(p_l), np.array(v_l)
-            omega = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
-            self._estimate = VehicleEstimate(t_ns, q, omega, p, v, accel)
+            self._sim_state(msg)
         elif mid == M.MAVLINK_MSG_ID_HIL_SENSOR:
-            t_ns = msg.time_usec * 1000
-            e = self._estimate
-            if e is not None:
-                updated = msg.fields_updated
-                gyro = (msg.xgyro, msg.ygyro, msg.zgyro)
-                acc = (msg.xacc, msg.yacc, msg.zacc)
-                if ((not updated & 0x38 or all(map(math.isfinite, gyro)))
-                        and (not updated & 0x07 or all(map(math.isfinite, acc)))
-                        and (updated & 0x38 or np.isfinite(e.omega_B).all())
-                        and (updated & 0x07 or np.isfinite(e.accel_B).all())):
-                    omega = np.array(gyro) if updated & 0x38 else e.omega_B
-                    accel_B = np.array(acc) if updated & 0x07 else e.accel_B
-                    self._estimate = VehicleEstimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel_B)
-            self.tick(t_ns if now_ns is None else int(now_ns))
-            self._send_actuators(msg.time_usec)
-        elif mid == M.MAVLINK_MSG_ID_HIL_GPS:
-            pass  # the mock's estimator is HIL_STATE_QUATERNION (ground truth); GPS is accepted and unused
+            self._sim_sensor(msg, now_ns)
+        # HIL_GPS: the mock's estimator is HIL_STATE_QUATERNION (ground truth); GPS is accepted and unused
+
+    def _sim_state(self, msg: Any) -> None:
+        """HIL_STATE_QUATERNION: the attitude and rates as they are, position and velocity through the filter."""
+        t_ns = msg.time_usec * 1000
+        q_l = list(msg.attitude_quaternion)
+        w, x, y, z = q_l
+        # no attitude at all (NaN compares false: handled below); the plain sum of squares is within a few ulps
+        # of the exact one (fsum), so only a sum near the threshold needs the exact one
+        if w * w + x * x + y * y + z * z < 2e-24 and math.fsum(c * c for c in q_l) < 1e-24:
+            self.counters.sim_refused += 1
+            return
+        p_l = self._ned_from_geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+        v_l = [msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01]
+        prev = self._estimate
+        accel = (prev.accel_B if prev is not None else
+                 np.array([float(msg.xacc), float(msg.yacc), float(msg.zacc)]) * (_G / 1000.0))
+        q = np.array(q_l)
+        if all(map(math.isfinite, q_l + p_l + v_l)):
+            p, v = self._fuse_position(t_ns, q_l, p_l, v_l, accel.tolist())
+        else:
+            p, v = np.array(p_l), np.array(v_l)
+        omega = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+        self._estimate = _new_estimate(t_ns, q, omega, p, v, accel)
+
+    def _sim_sensor(self, msg: Any, now_ns: int | None) -> None:
+        """HIL_SENSOR: the IMU into the estimate, then the lockstep step and its HIL_ACTUATOR_CONTROLS."""
+        time_usec = msg.time_usec
+        t_ns = time_usec * 1000
+        e = self._estimate
+        if e is not None:
+            updated = msg.fields_updated
+            gyro = (msg.xgyro, msg.ygyro, msg.zgyro)
+            acc = (msg.xacc, msg.yacc, msg.zacc)
+            if ((not updated & 0x38 or all(map(math.isfinite, gyro)))
+                    and (not updated & 0x07 or all(map(math.isfinite, acc)))
+                    and (updated & 0x38 or np.isfinite(e.omega_B).all())
+                    and (updated & 0x07 or np.isfinite(e.accel_B).all())):
+                omega = np.array(gyro) if updated & 0x38 else e.omega_B
+                accel_B = np.array(acc) if updated & 0x07 else e.accel_B
+                self._estimate = _new_estimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel_B)
+        self.tick(t_ns if now_ns is None else int(now_ns))
+        self._send_actuators(time_usec)
 
     def _fuse_position(self, t_ns: int, q: list[float], p_fix: list[float], v_fix: list[float],
                        accel_B: list[float]) -> tuple[Vec, Vec]:
@@ -1279,16 +1300,17 @@ class Px4Mock:
         return np.array((p0, p1, p2)), np.array((v0, v1, v2))
 
     def _ned_from_geodetic(self, lat_deg: float, lon_deg: float, alt_m: float) -> list[float]:
-        c = self.config
-        d_lat = math.radians(lat_deg - c.home_lat_deg)
-        d_lon = math.radians(lon_deg - c.home_lon_deg)
-        return [d_lat * _EARTH_R, d_lon * _EARTH_R * math.cos(math.radians(c.home_lat_deg)), -(alt_m - c.home_alt_m)]
+        lat0, lon0, alt0, cos_lat0 = self._home
+        return [math.radians(lat_deg - lat0) * _EARTH_R, math.radians(lon_deg - lon0) * _EARTH_R * cos_lat0,
+                -(alt_m - alt0)]
 
     def _send_actuators(self, time_usec: int) -> None:
         a = self._actuators
         flags = M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if a.lockstep else 0
+        u = a.motor_commands_u
+        controls = u + _ZEROS16[len(u):] if len(u) < 16 else u[:16]  # ActuatorControls.controls16, as a tuple
         frame = self._sim_codec.pack(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, time_usec * 1000, time_usec,
-                                     a.controls16(), a.base_mode, flags)
+                                     controls, a.base_mode, flags)
         self._out.append((self.config.sim_endpoint, frame))
 
 

@@ -270,6 +270,8 @@ class MavCodec:
             self._bad("bad_crc")
             return None
         self.stats.frames_ok += 1
+        if end - 10 >= len(spec.zeros):  # a full payload: unpacked in place
+            return spec.build(frame, spec.unpack_from(frame, 10))
         return spec.build(frame, spec.unpack_from(frame[10:end] + spec.zeros))  # zero-padded to the full size
 
     def _decode_frame(self, frame: bytearray) -> mavlink.MAVLink_message | None:
@@ -354,7 +356,7 @@ class LeanMessage:
 @dataclass(frozen=True)
 class _LeanSpec:
     crc_extra: bytes
-    unpack_from: Callable[[bytes], tuple[Any, ...]]
+    unpack_from: Callable[..., tuple[Any, ...]]
     """The payload's values from the start of a buffer at least as long as the full payload."""
     zeros: bytes
     """The full payload's length of zero bytes (pads a truncated payload)."""

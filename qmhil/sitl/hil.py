@@ -76,7 +76,13 @@ def _i16(x: float) -> int:
 
 def motor_commands(msg: Any, n_rotors: int = 4) -> np.ndarray:
     """Motor commands in [0, 1] from HIL_ACTUATOR_CONTROLS (non-finite → 0)."""
-    return np.array([min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0 for u in map(float, msg.controls[:n_rotors])])
+    return np.array([u if 0.0 <= u <= 1.0 else _unit_clip(u) for u in msg.controls[:n_rotors]], dtype=float)
+
+
+def _unit_clip(u: float) -> float:
+    """``min(max(u, 0.0), 1.0)`` of a float outside [0, 1], non-finite → 0 (inside: ``u`` itself, −0.0 too)."""
+    u = float(u)
+    return min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0
 
 
 def armed(msg: Any) -> bool:
