@@ -121,6 +121,12 @@ class _State:
         self.params: dict[int, AutopilotParams] = {}
         self.scene: TeamScene | None = None
         self.next_scene_ns = 0
+        self.types: dict[str, type[BusMessage] | None] = {}
+        """Bus key → its message type (``None``: no schema), parsed once per key."""
+        self.mav_keys: dict[str, int | None] = {}
+        """MAVLink batch key → its vehicle (``None``: not a ``vehicle/<i>/mavlink`` key of the team)."""
+        self.mav_topics: dict[tuple[str, str, str], str] = {}
+        """(batch key, direction, message name) → the frame's registered MCAP topic."""
 
 
 def _write_scene(msg: PlantTruth, rx_ns: int, rec: McapRecorder, st: _State) -> None:
@@ -162,10 +168,14 @@ def _drain(inbox: queue.SimpleQueue[tuple[str, bytes, int]], rec: McapRecorder, 
             return
 
 
-@functools.lru_cache(maxsize=4096)
 def _type_of(keys: TeamKeys, key: str) -> type[BusMessage] | None:
     info = keys.parse(key)
     return MESSAGE_TYPES.get(info.kind) if info is not None else None
+
+
+@functools.cache
+def _bus_schema(cls: type[BusMessage]) -> dict[str, object]:
+    return schema(cls)
 
 
 def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
@@ -173,7 +183,10 @@ def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
     if key.endswith("/mavlink"):
         _write_mavlink(key, data, rx_ns, rec, keys, counts, st)
         return
-    cls = _type_of(keys, key)
+    try:
+        cls = st.types[key]
+    except KeyError:
+        cls = st.types[key] = _type_of(keys, key)
     try:
         if cls is None:
             raise MessageError(f"no schema for key {key}")
@@ -182,47 +195,69 @@ def _write(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,
         _invalid(key, str(e), data, rx_ns, rec, keys, counts, st)
         return
     if key not in st.registered:
-        rec.register(key, TopicSpec(f"qmhil.bus.{cls.__name__}", schema(cls), stamp=False,
+        rec.register(key, TopicSpec(f"qmhil.bus.{cls.__name__}", _bus_schema(cls), stamp=False,
                                     metadata={"key": key, "schema_version": str(msg.v)}))
         st.registered.add(key)
-    rec.write_raw(key, data, msg.t_ns, rx_ns)
+    t_ns = msg.t_ns
+    rec.write_raw(key, data, t_ns, rx_ns)
     counts["messages"] += 1
-    if isinstance(msg, AutopilotParams):
+    if isinstance(msg, PlantTruth):
+        if msg.vehicle_q and st.sc is not None and t_ns >= st.next_scene_ns:
+            _write_scene(msg, rx_ns, rec, st)
+    elif isinstance(msg, AutopilotParams):
         st.params[msg.vehicle] = msg
-    if isinstance(msg, PlantTruth) and msg.vehicle_q and st.sc is not None and msg.t_ns >= st.next_scene_ns:
-        _write_scene(msg, rx_ns, rec, st)
-    st.last_t = max(st.last_t, msg.t_ns)
+    if t_ns > st.last_t:
+        st.last_t = t_ns
 
 
 def _write_mavlink(key: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys, counts: dict[str, int],
                    st: _State) -> None:
     """One :class:`~qmhil.recording.mavlink.MavlinkFrames` batch: each frame on its own channel, decoded."""
-    info = keys.parse(key)
     try:
-        if info is None or info.vehicle is None or info.kind != "vehicle/mavlink":
+        vehicle = st.mav_keys[key]
+    except KeyError:
+        info = keys.parse(key)
+        ok = info is not None and info.vehicle is not None and info.kind == "vehicle/mavlink"
+        vehicle = st.mav_keys[key] = info.vehicle if ok and info is not None else None
+    try:
+        if vehicle is None:
             raise ValueError(f"no schema for key {key}")
         batch = decode_frames(data)
-        if batch.vehicle != info.vehicle:
+        if batch.vehicle != vehicle:
             raise ValueError(f"MavlinkFrames of vehicle {batch.vehicle} on {key}")
     except ValueError as e:
         _invalid(key, str(e), data, rx_ns, rec, keys, counts, st)
         return
+    topics = st.mav_topics
+    write = rec.write
+    written = 0
     for direction, t_link_ns, frame in batch.frames:
         try:
             name, fields = frame_fields(frame, t_link_ns)
         except ValueError as e:
             _invalid(key, f"{direction} frame at t_link_ns={t_link_ns}: {e}", frame, rx_ns, rec, keys, counts, st)
             continue
-        topic = f"{keys.prefix}/{mavlink_topic(batch.vehicle, direction, name)}"
-        if topic not in st.registered:
-            spec = mavlink_spec(name)
-            assert spec is not None  # frame_fields knows only the dialect's messages
-            rec.register(topic, TopicSpec(spec.schema_name, spec.schema, metadata={
-                "key": key, "vehicle": str(batch.vehicle), "direction": DIRECTIONS[direction]}))
-            st.registered.add(topic)
-        rec.write(topic, t_link_ns, fields, log_time_ns=rx_ns)  # stamped with the frame's link time
-        counts["messages"] += 1
-        counts["mavlink"] = counts.get("mavlink", 0) + 1
+        topic = topics.get((key, direction, name))
+        if topic is None:
+            topic = topics[key, direction, name] = _mavlink_channel(key, vehicle, direction, name, rec, keys, st)
+        write(topic, t_link_ns, fields, rx_ns)  # stamped with the frame's link time
+        written += 1
+    if written:
+        counts["messages"] += written
+        counts["mavlink"] = counts.get("mavlink", 0) + written
+
+
+def _mavlink_channel(key: str, vehicle: int, direction: str, name: str, rec: McapRecorder, keys: TeamKeys,
+                     st: _State) -> str:
+    """The MCAP topic of message ``name`` of vehicle ``vehicle``'s frames in ``direction``, registered."""
+    topic = f"{keys.prefix}/{mavlink_topic(vehicle, direction, name)}"
+    if topic not in st.registered:
+        spec = mavlink_spec(name)
+        assert spec is not None  # frame_fields knows only the dialect's messages
+        rec.register(topic, TopicSpec(spec.schema_name, spec.schema, metadata={
+            "key": key, "vehicle": str(vehicle), "direction": DIRECTIONS[direction]}))
+        st.registered.add(topic)
+    return topic
 
 
 def _invalid(key: str, error: str, data: bytes, rx_ns: int, rec: McapRecorder, keys: TeamKeys,

@@ -27,6 +27,7 @@ published on its own.
 from __future__ import annotations
 
 import functools
+import operator
 import struct
 import time
 from collections.abc import Callable
@@ -60,9 +61,20 @@ class _Field:
 
 @dataclass(frozen=True)
 class _Plan:
+    """How a message's payload becomes its recorded fields (in the dialect's declaration order)."""
+
     name: str
-    unpacker: struct.Struct
+    unpack_from: Callable[..., tuple[Any, ...]]
+    """The payload's flat values (wire order) from a buffer at least as long as the full payload."""
+    zeros: bytes
+    """The full payload's length of zero bytes (restores MAVLink 2's truncated trailing zeros)."""
     fields: tuple[_Field, ...]
+    names: tuple[str, ...]
+    """Every field's name, declaration order."""
+    firsts: Callable[[tuple[Any, ...]], tuple[Any, ...]]
+    """Flat values → each field's first value, declaration order (a scalar's value)."""
+    arrays: tuple[_Field, ...]
+    """The fields that are not scalars, set after the first values."""
 
 
 def mavlink_topic(vehicle: int, direction: str, name: str) -> str:
@@ -117,8 +129,8 @@ def frame_fields(frame: bytes | bytearray, t_link_ns: int) -> tuple[str, dict[st
     ``ValueError`` for bytes that are not a whole frame of a message of the dialect."""
     n = len(frame)
     if n >= 12 and frame[0] == 0xFD:
-        length, seq, sysid, compid = frame[1], frame[4], frame[5], frame[6]
-        msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+        length, seq, sysid, compid, id_low, id_high = _V2_HEADER.unpack_from(frame)
+        msgid = id_low | id_high << 16
         start = 10
     elif n >= 8 and frame[0] == 0xFE:
         length, seq, sysid, compid, msgid = frame[1], frame[2], frame[3], frame[4], frame[5]
@@ -127,17 +139,18 @@ def frame_fields(frame: bytes | bytearray, t_link_ns: int) -> tuple[str, dict[st
         raise ValueError(f"not a MAVLink frame ({n} bytes, magic {frame[0] if n else None!r})")
     if start + length + 2 > n:
         raise ValueError(f"truncated MAVLink frame: {n} bytes, payload length {length}")
-    plan = _plan_of_id(msgid)
+    try:
+        plan = _PLANS[msgid]
+    except KeyError:
+        plan = _PLANS[msgid] = _plan_of_id(msgid)
     if plan is None:
         raise ValueError(f"MAVLink message id {msgid} is not in the dialect")
-    size = plan.unpacker.size
-    payload = bytes(frame[start : start + min(length, size)])
-    values = plan.unpacker.unpack(payload + b"\0" * (size - len(payload)))
+    values = plan.unpack_from(frame[start : start + length] + plan.zeros)  # zero-padded to the full size
     out: dict[str, Any] = {"t_link_ns": int(t_link_ns), "mav_seq": seq, "mav_sysid": sysid, "mav_compid": compid}
-    for f in plan.fields:
-        if f.kind == "scalar":
-            out[f.name] = values[f.start]
-        elif f.kind == "str":
+    # every key in order; the arrays' first values are replaced below
+    out.update(zip(plan.names, plan.firsts(values), strict=True))
+    for f in plan.arrays:
+        if f.kind == "str":
             out[f.name] = values[f.start].split(b"\0", 1)[0].decode("utf-8", "replace")
         else:
             out[f.name] = list(values[f.start : f.start + f.length])
@@ -253,7 +266,12 @@ def _class_of(name: str) -> Any:
     return _dialect.mavlink_map.get(mid) if isinstance(mid, int) else None
 
 
-@functools.cache
+_V2_HEADER = struct.Struct("<xBxxBBBHB")
+"""MAVLink 2 header: payload length, seq, sysid, compid, message id (low 16 bits, high 8 bits)."""
+_PLANS: dict[int, _Plan | None] = {}
+"""Message id → its plan (``None``: not in the dialect), filled as ids are seen."""
+
+
 def _plan_of_id(msgid: int) -> _Plan | None:
     cls = _dialect.mavlink_map.get(msgid)
     return None if cls is None else _plan(cls.msgname)
@@ -271,4 +289,8 @@ def _plan(name: str) -> _Plan:
         start = sum(cls.lengths[:order])
         kind = "str" if ftype == "char" else ("list" if cls.array_lengths[order] else "scalar")
         fields.append(_Field(name, start, length, kind))
-    return _Plan(cls.msgname, cls.unpacker, tuple(fields))
+    starts = [f.start for f in fields]
+    pick = operator.itemgetter(*starts)
+    firsts = pick if len(starts) > 1 else (lambda values: (pick(values),))  # itemgetter of one index: no tuple
+    return _Plan(cls.msgname, cls.unpacker.unpack_from, bytes(cls.unpacker.size), tuple(fields),
+                 tuple(f.name for f in fields), firsts, tuple(f for f in fields if f.kind != "scalar"))

@@ -32,6 +32,7 @@ one (x, y, z, w).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -142,7 +143,8 @@ def plant_truth(ps: Any) -> dict[str, Any]:
 class RunTopics:
     """Builds the runner's payloads and emits each to ``metrics.on_message`` and ``sink`` (if any).
 
-    Topics only the recording needs (``plant/truth``, ``tf``, ``scene``) are built only with a sink.
+    Topics only the recording needs (``plant/truth``, ``tf``, ``scene``) are built only with a sink, and go to it
+    alone.
     """
 
     def __init__(self, plant: Any, sink: Sink | None, metrics: Any, *, scene_hz: float = SCENE_HZ,
@@ -207,21 +209,24 @@ class RunTopics:
             "env_contact": bool(ps.env_in_contact), "slip_events": int(ps.slip_events),
             "contact_losses": int(ps.contact_losses),
         })
-        if self.sink is None:
+        sink = self.sink
+        if sink is None:
             return
+        # the recording's own topics (the metrics read none of them) go straight to the sink
         if k % self._truth_decimation == 0:
-            self.emit("plant/truth", t_ns, plant_truth(ps))
+            sink("plant/truth", t_ns, plant_truth(ps))
         if t_ns >= self._next_scene_ns:
             self._next_scene_ns = (t_ns // self._scene_period_ns + 1) * self._scene_period_ns
             if self._scene is None:
                 self._scene = TeamScene(self._plant)
             for tf in self._scene.transforms(ps):
-                self.emit("tf", t_ns, tf)
-            self.emit("scene", t_ns, self._scene.update(ps))
+                sink("tf", t_ns, tf)
+            sink("scene", t_ns, self._scene.update(ps))
 
     def mavlink(self, vehicle: int, direction: str, frame: bytes, t_link_ns: int) -> None:
         """One MAVLink frame of vehicle ``vehicle``'s link (an :class:`~qmhil.link.AgentLink` tap)."""
-        if self.sink is None:
+        sink = self.sink
+        if sink is None:
             return
         name, fields = frame_fields(frame, t_link_ns)
         key = (vehicle, direction, name)
@@ -230,14 +235,14 @@ class RunTopics:
             topic = self._mav_topics[key] = mavlink_topic(vehicle, direction, name)
         off = self.link_offset_ns
         t_ns = 0 if off is None else max(0, int(t_link_ns) - off)
-        self.sink(topic, t_ns, fields)
+        sink(topic, t_ns, fields)
         self.mavlink_messages += 1
 
     def mavlink_tap(self, vehicle: int) -> Callable[[str, bytes, int], None] | None:
         """The tap for vehicle ``vehicle``'s link, or ``None`` without a sink (nothing to record)."""
         if self.sink is None:
             return None
-        return lambda direction, frame, t_link_ns: self.mavlink(vehicle, direction, frame, t_link_ns)
+        return functools.partial(self.mavlink, vehicle)
 
     def end(self, t_ns: int, duration_s: float, wall_s: float, steps: int, preroll_s: float = 0.0,
             preroll_wall_s: float = 0.0) -> None:

@@ -110,10 +110,13 @@ class McapRecorder:
                              "none": CompressionType.NONE}[compression]
         self._f: BinaryIO | None = None
         self._w: Writer | None = None
+        self._add_message: Callable[[int, int, bytes, int, int], None] = _not_open
+        """The open writer's ``add_message(channel_id, log_time, data, publish_time, sequence)``."""
         self._specs: dict[str, TopicSpec] = {}
         self._channels: dict[str, _Channel] = {}
         self._schema_ids: dict[tuple[str, str], int] = {}
-        self._last_flush_ns: int | None = None
+        self._next_flush_ns: int | None = None
+        """Log time from which the next message finishes the chunk and flushes (``None``: no message yet)."""
         self.messages_written = 0
 
     # ------------------------------------------------------------------------------------- lifecycle
@@ -125,11 +128,13 @@ class McapRecorder:
         for name, data in self._metadata.items():
             self._w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self._w.flush()  # header and metadata reach the file before the first message
+        self._add_message = self._w.add_message
         return self
 
     def close(self) -> None:
         """Write the summary and footer (the file is then "closed cleanly") and close it."""
         if self._w is not None:
+            self._add_message = _not_open
             self._w.finish()
             self._w = None
         if self._f is not None:
@@ -156,8 +161,12 @@ class McapRecorder:
             ch = self._channel(topic, t_ns, fields)
         seq = ch.seq
         ch.seq = seq + 1
-        data = _ENCODER.encode({"t_ns": t_ns, **fields} if ch.stamp else fields)
-        self._add(ch.id, t_ns if log_time_ns is None else log_time_ns, t_ns, seq, data)
+        log_ns = t_ns if log_time_ns is None else log_time_ns
+        self._add_message(ch.id, log_ns, _ENCODER.encode({"t_ns": t_ns, **fields} if ch.stamp else fields), t_ns, seq)
+        self.messages_written += 1
+        nxt = self._next_flush_ns
+        if nxt is None or log_ns >= nxt:
+            self._flushed_at(log_ns)
 
     def write_raw(self, topic: str, data: bytes, publish_time_ns: int, log_time_ns: int) -> None:
         """Record an already-encoded JSON payload unchanged on ``/topic`` (registered with ``stamp=False``)."""
@@ -166,19 +175,19 @@ class McapRecorder:
             ch = self._channel(topic, publish_time_ns, {})
         seq = ch.seq
         ch.seq = seq + 1
-        self._add(ch.id, log_time_ns, publish_time_ns, seq, data)
-
-    def _add(self, cid: int, log_ns: int, publish_ns: int, seq: int, data: bytes) -> None:
-        w = self._w
-        assert w is not None, "use McapRecorder in a with block (or call open())"
-        w.add_message(cid, log_ns, data, publish_ns, seq)
+        self._add_message(ch.id, log_time_ns, data, publish_time_ns, seq)
         self.messages_written += 1
-        last = self._last_flush_ns
-        if last is None:
-            self._last_flush_ns = log_ns
-        elif log_ns - last >= self._flush_period_ns:
-            w.flush()
-            self._last_flush_ns = log_ns
+        nxt = self._next_flush_ns
+        if nxt is None or log_time_ns >= nxt:
+            self._flushed_at(log_time_ns)
+
+    def _flushed_at(self, log_ns: int) -> None:
+        """A message logged at ``log_ns`` was added: the first one starts the flush period, a later one (a period
+        after the last flush) finishes the chunk and flushes the file."""
+        if self._next_flush_ns is not None:
+            assert self._w is not None
+            self._w.flush()
+        self._next_flush_ns = log_ns + self._flush_period_ns
 
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """A metadata record now (MCAP allows them anywhere before the summary section)."""
@@ -218,6 +227,10 @@ class _Channel:
         self.id = cid
         self.stamp = stamp
         self.seq = 0
+
+
+def _not_open(channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+    raise AssertionError("use McapRecorder in a with block (or call open())")
 
 
 def _plain(x: Any) -> Any:

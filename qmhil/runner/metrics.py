@@ -126,16 +126,17 @@ class MetricsAccumulator:
     def _on_tick(self, t_ns: int, p: Mapping[str, Any]) -> None:
         t = t_ns * 1e-9
         engaged = p["engaged"]
-        if len(engaged) > self.n:
-            self.ensure_vehicles(len(engaged))
         was = self._engaged
-        for i, eng in enumerate(engaged):
-            if eng and not was[i]:
-                self.new_contact_t.append(t)
-            was[i] = bool(eng)
+        if engaged != was:  # a grasp engaged or released (the common tick changes nothing here)
+            if len(engaged) > self.n:
+                self.ensure_vehicles(len(engaged))
+            for i, eng in enumerate(engaged):
+                if eng and not was[i]:
+                    self.new_contact_t.append(t)
+                was[i] = bool(eng)
         m = p.get("margin_min_N")
-        if m is not None and math.isfinite(m):
-            self.min_margin = min(self.min_margin, float(m))
+        if m is not None and m < self.min_margin and math.isfinite(m):
+            self.min_margin = float(m)
         env = bool(p["env_contact"])
         if env and not self._env:
             self.new_contact_t.append(t)
