@@ -45,7 +45,7 @@ from qmhil.bus.session import Bus, Latest, TypedPublisher
 from qmhil.config import Scenario
 from qmhil.link.codec import MavCodec, mavlink
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic
-from qmhil.plant import Plant, PlantState
+from qmhil.plant import Plant, PlantState, state_is_sane
 from qmhil.procs.common import LoopMeter, bus_config, emit_stats, log, stop_on_signals
 from qmhil.sitl.hil import StreamFramer, armed, hil_frames, motor_commands
 
@@ -256,6 +256,7 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
     meter = LoopMeter(hil_ns)
     motor = np.zeros((n, 4))
     torque = np.zeros((n, max(m_arm)))
+    torque_from: list[bm.ArmCommand | None] = [None] * n  # the command each row of ``torque`` holds (None: zero)
     stale_torque = [0] * n
     phase: bm.Phase = "hold"
     t = 0
@@ -272,7 +273,7 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
         node_wait_ns = 0
         due_hil, due_ag, due_sup = t >= next_hil, t >= next_ag, t >= next_sup
         if due_hil or due_ag or due_sup:
-            if due_hil and not _state_finite(ps):
+            if due_hil and not state_is_sane(ps, math.inf) and not _state_finite(ps):  # (the sane check is cheaper)
                 raise PlantError(f"physics diverged: non-finite state at t_run = {ps.t_ns * 1e-9:.3f} s "
                                  f"(vehicles {_nonfinite_vehicles(ps)}, object finite: "
                                  f"{bool(np.all(np.isfinite(ps.object.p_W)))})")
@@ -312,9 +313,13 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
         for i in range(n):
             cmd = pubs.arm_cmd[i].get(t)
             if cmd is not None and cmd.vehicle == i and len(cmd.joint_torque_Nm) == m_arm[i]:
-                torque[i, : m_arm[i]] = cmd.joint_torque_Nm
+                if cmd is not torque_from[i]:  # a command holds until the next one (or until it goes stale)
+                    torque[i, : m_arm[i]] = cmd.joint_torque_Nm
+                    torque_from[i] = cmd
             else:
-                torque[i, :] = 0.0
+                if torque_from[i] is not None:
+                    torque[i, :] = 0.0
+                    torque_from[i] = None
                 stale_torque[i] += phase == "run"
         wait_ns = 0
         if due_hil:
