@@ -163,9 +163,10 @@ class Wakeup:
             pass  # already pending (buffer full) or closing
 
     def drain(self) -> None:
+        """Consume the pending notifications: one read (a stream socket hands over every pending byte, up to
+        4096; beyond that the flag stays set and the next select returns at once)."""
         try:
-            while self._r.recv(4096):
-                pass
+            self._r.recv(4096)
         except (BlockingIOError, OSError):
             pass
 
@@ -360,13 +361,18 @@ class Bus:
 
     # ------------------------------------------------------------------ subscribing
     def latest(self, key: str, cls: type[M], ttl_s: float | None = None,
-               on_update: Callable[[M], None] | None = None) -> Latest[M]:
-        """Subscribe ``key`` into a :class:`Latest` holder (TTL: ``ttl_s`` or the kind's default)."""
+               on_update: Callable[[M], None] | None = None, *, direct: bool = False) -> Latest[M]:
+        """Subscribe ``key`` into a :class:`Latest` holder (TTL: ``ttl_s`` or the kind's default).
+
+        ``direct``: decode (and call ``on_update``) in the Zenoh thread that received the sample instead of
+        handing it to a Python thread first (zenoh-python's default): one thread switch less per message, but
+        that receiving thread waits while another Python thread holds the GIL, so ``on_update`` must be short."""
         if ttl_s is None:
             info = self.keys.parse(key)
             ttl_s = DEFAULT_TTL_S.get(info.kind, 0.1) if info is not None else 0.1
         holder: Latest[M] = Latest(cls, int(ttl_s * 1e9), on_update)
-        sub = self._s.declare_subscriber(key, lambda s: holder.offer(s.payload.to_bytes()))
+        sub = self._s.declare_subscriber(key, zenoh.handlers.Callback(
+            lambda s: holder.offer(s.payload.to_bytes()), indirect=not direct))
         self._declared.append(sub)
         return holder
 

@@ -35,7 +35,16 @@ from qmhil.config import ConfigError, Scenario
 from qmhil.link.agent_io import AGENT_TELEMETRY_HZ, agent_link, control_telemetry, telemetry_fresh
 from qmhil.link.backend import AutopilotLink, link_stats, open_autopilot_link
 from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
-from qmhil.procs.common import AgentTimer, LoopMeter, ParamReadback, bus_config, emit_stats, log, stop_on_signals
+from qmhil.procs.common import (
+    AgentTimer,
+    LoopMeter,
+    ParamReadback,
+    StampedReceiver,
+    bus_config,
+    emit_stats,
+    log,
+    stop_on_signals,
+)
 from qmhil.recording.mavlink import MavlinkBusTap, zenoh_put
 
 __all__ = ["AgentParams", "main"]
@@ -54,10 +63,14 @@ class AgentParams:
     telemetry_hz: tuple[tuple[int, float], ...] = AGENT_TELEMETRY_HZ
     """SET_MESSAGE_INTERVAL requests (Hz, 0 = off): what the control law uses, nothing it does not."""
     publish_mavlink: bool = True
-    """Publish the link's MAVLink frames on ``vehicle/I/mavlink``, one batch per tick (the recorder decodes them
-    onto ``vehicle/I/mavlink/<tx|rx>/<NAME>``)."""
-    mavlink_idle_flush_s: float = 0.05
-    """Between ticks (waiting for the plant clock), frames wait at most this long (wall) for the next batch."""
+    """Publish the link's MAVLink frames on ``vehicle/I/mavlink`` in batches (the recorder decodes them onto
+    ``vehicle/I/mavlink/<tx|rx>/<NAME>``, each frame stamped with its own link time)."""
+    mavlink_batch_ticks: int = 10
+    """Publish the frames every this many ticks (each batch is a bus message: one per tick cost the team more
+    than the frames' content is worth to a recorder that only needs them eventually)."""
+    mavlink_idle_flush_s: float = 0.2
+    """Between ticks (waiting for the plant clock), frames wait at most this long (wall) for the next batch (long
+    enough that a run slower than real time still batches ``mavlink_batch_ticks`` ticks)."""
     same_instant_wait_s: float = 0.02
     """Wall time a tick waits for the inputs of its own instant: the F/T sample stamped with the arm state's
     time and, at a supervisor instant, the supervisor's setpoint of that instant (they travel other routes
@@ -83,8 +96,10 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp.bind((net.host, net.mavlink_agent_port_base + vehicle))
     udp.setblocking(False)
+    udp_rx = StampedReceiver(udp)
     remote = (net.host, net.mavlink_autopilot_port_base + vehicle)
     wake = Wakeup()
+    wake_fds = [wake.fileno()]
     n_joints = len(sc.vehicles[vehicle].links)
     counters = {"stale_inputs": 0, "ticks_wait": 0, "ticks_hold": 0, "udp_in": 0, "udp_out": 0, "land_requests": 0,
                 "reanswers": 0, "waited_same_instant": 0, "ran_without_same_instant": 0}
@@ -103,9 +118,10 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                 timer.on_setpoint(m)
                 on_input(m)
 
-            sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=on_setpoint)
-            ft_in = bus.latest(k.ft(vehicle), bm.FtSample, on_update=on_input)
-            arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify())
+            # direct callbacks: decoded in Zenoh's receiving thread, no hop through a Python callback thread
+            sp_in = bus.latest(k.setpoint(vehicle), bm.VehicleSetpoint, on_update=on_setpoint, direct=True)
+            ft_in = bus.latest(k.ft(vehicle), bm.FtSample, on_update=on_input, direct=True)
+            arm_in = bus.latest(k.arm_state(vehicle), bm.ArmState, on_update=lambda _m: wake.notify(), direct=True)
             cmd_out = bus.publisher(k.arm_command(vehicle), bm.ArmCommand)
             status_out = bus.publisher(k.status(vehicle), bm.AgentStatus)
             params_out = bus.publisher(k.params(vehicle), bm.AutopilotParams)
@@ -126,20 +142,21 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
             last_cmd: bm.ArmCommand | None = None
             waiting_since: tuple[int, float] | None = None  # (cue t_ns, monotonic s) of a tick awaiting inputs
             while not stop.is_set():
-                # the arm state and datagrams wake the loop, the F/T sample and the setpoint too while a due tick
-                # waits for them; such a tick wakes at the end of its wait at the latest
+                # the arm state wakes the loop, the F/T sample and the setpoint too while a due tick waits for them;
+                # such a tick wakes at the end of its wait at the latest, an idle loop every 0.1 s. Datagrams do not
+                # wake it: they wait in the socket for the next wake (they are handled with the last tick's time
+                # either way, and nothing the link answers leaves before a tick), one wake per tick instead of two.
                 timeout = 0.1 if waiting_since is None else max(
                     0.0, p.same_instant_wait_s - (time.monotonic() - waiting_since[1]))
-                readable, _, _ = select.select([udp.fileno(), wake.fileno()], [], [], timeout)
-                if wake.fileno() in readable:
+                if select.select(wake_fds, [], [], timeout)[0]:
                     wake.drain()
                 for _ in range(256):
                     try:
-                        d, _addr = udp.recvfrom(65535)
+                        d, rx_wall_ns = udp_rx.recv()
                     except (BlockingIOError, ConnectionRefusedError):
                         break
                     counters["udp_in"] += 1
-                    timer.on_datagram(d)
+                    timer.on_datagram(d, rx_wall_ns)
                     link.receive(d, now)
                 if mav_tap is not None:
                     mav_tap.flush(now, older_than_s=p.mavlink_idle_flush_s)
@@ -231,7 +248,7 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                 if meter.ticks % p.status_every == 0:
                     status_out.put(_status(vehicle, now, control, f_d, link, tel, out, state, counters, meter,
                                            timer.take()))
-                if mav_tap is not None:
+                if mav_tap is not None and meter.ticks % p.mavlink_batch_ticks == 0:
                     mav_tap.flush(now)
             if mav_tap is not None:
                 mav_tap.flush(now)

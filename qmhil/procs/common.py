@@ -15,6 +15,8 @@ import json
 import os
 import resource
 import signal
+import socket
+import struct
 import sys
 import threading
 import time
@@ -30,14 +32,18 @@ from qmhil.bus.messages import AgentTiming, AutopilotParams, LoopStats
 from qmhil.bus.session import BusConfig, Mode
 from qmhil.config import Scenario
 
-__all__ = ["PARENT_ENV", "READBACK_PARAMS", "STATS_PREFIX", "AgentTimer", "LoopMeter", "ParamReadback", "bus_config",
-           "emit_stats", "follow_parent", "log", "mavlink_msgids", "stop_on_signals"]
+__all__ = ["PARENT_ENV", "READBACK_PARAMS", "STATS_PREFIX", "AgentTimer", "LoopMeter", "ParamReadback",
+           "StampedReceiver", "bus_config", "emit_stats", "follow_parent", "log", "mavlink_msgids", "stop_on_signals"]
 
 READBACK_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DL_LOSS_T", "NAV_DLL_ACT", "COM_RC_IN_MODE",
                    "COM_DISARM_LAND", "MPC_THR_HOVER", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MC_ROLLRATE_P",
                    "MC_PITCHRATE_P", "MC_YAWRATE_P")
 """Autopilot parameters an agent reads back at start (failsafe behaviour and the attitude loop's gains)."""
 _ATTITUDE_QUATERNION = 31
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+"""Linux's SO_TIMESTAMPNS (the control message, SCM_TIMESTAMPNS, has the same value); Python 3.11 does not name it."""
+_TIMESPEC = struct.Struct("@qq")
+"""struct timespec on 64-bit Linux: seconds, nanoseconds."""
 
 STATS_PREFIX = "QMHIL_STATS "
 PARENT_ENV = "QMHIL_SITL_PARENT_PID"
@@ -194,9 +200,12 @@ class AgentTimer:
             with self._lock:
                 self._sp.append(lat)
 
-    def on_datagram(self, data: bytes) -> None:
+    def on_datagram(self, data: bytes, rx_wall_ns: int | None = None) -> None:
+        """``rx_wall_ns``: when the datagram arrived (``time.time_ns`` clock, e.g. the kernel's stamp from
+        :class:`StampedReceiver`); None: now."""
         if _ATTITUDE_QUATERNION in mavlink_msgids(data):
-            self._att_rx_ns = time.monotonic_ns()
+            now = time.monotonic_ns()
+            self._att_rx_ns = now if rx_wall_ns is None else now - max(0, time.time_ns() - rx_wall_ns)
 
     def on_setpoint_sent(self) -> None:
         if self._att_rx_ns is not None:
@@ -213,6 +222,36 @@ class AgentTimer:
         comp, self._compute = self._compute, []
         return AgentTiming(setpoint_latency_us=tuple(sp), telemetry_to_setpoint_us=tuple(tel),
                            compute_us=tuple(comp))
+
+
+class StampedReceiver:
+    """Datagrams of a non-blocking UDP socket with their arrival time: :meth:`recv` gives ``(data, rx_wall_ns)``,
+    the kernel's receive stamp (``time.time_ns`` clock; Linux ``SO_TIMESTAMPNS``), so a datagram read a while
+    after it arrived still dates from its arrival. Elsewhere ``rx_wall_ns`` is None (read time).
+
+    Raises what ``recvfrom`` raises (``BlockingIOError`` when nothing is waiting)."""
+
+    def __init__(self, sock: socket.socket, bufsize: int = 65535) -> None:
+        self._sock = sock
+        self._bufsize = bufsize
+        self._stamped = False
+        if sys.platform.startswith("linux"):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._stamped = True
+            except OSError:
+                pass
+        self._ancbufsize = socket.CMSG_SPACE(_TIMESPEC.size) if self._stamped else 0
+
+    def recv(self) -> tuple[bytes, int | None]:
+        if not self._stamped:
+            return self._sock.recv(self._bufsize), None
+        data, anc, _flags, _addr = self._sock.recvmsg(self._bufsize, self._ancbufsize)
+        for level, kind, value in anc:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
+                sec, nsec = _TIMESPEC.unpack_from(value)
+                return data, sec * 1_000_000_000 + nsec
+        return data, None
 
 
 class ParamReadback:
