@@ -161,7 +161,9 @@ def test_tracking_close_to_inprocess(sitl_run: tuple[int, str, Path], inprocess_
 def test_a_child_dying_early_fails_the_run_naming_it(tmp_path: Path) -> None:
     proc = start_sitl(tmp_path, 60.0, loopback_overrides())
     try:
-        assert wait_for(lambda: log_has(tmp_path, "agent-1", "waiting for the plant clock") or proc.poll() is not None)
+        # killed once the team flies (the plant has released it), so that the supervisor is allocating and must
+        # abort; killed earlier, the run may be torn down before the supervisor ever saw the plant's clock
+        assert wait_for(lambda: log_has(tmp_path, "plant", "releasing the team") or proc.poll() is not None)
         os.kill(child_pids(tmp_path)["agent-1"], signal.SIGKILL)  # killed hard, as by the OOM killer
         _, err_b = proc.communicate(timeout=300)
         err = err_b.decode(errors="replace")
