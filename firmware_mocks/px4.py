@@ -253,8 +253,10 @@ class ActuatorControls:
     """MAV_MODE_FLAG bits (SAFETY_ARMED when armed)."""
     lockstep: bool = True
 
-    def controls16(self) -> list[float]:
-        return list(self.motor_commands_u[:16]) + [0.0] * (16 - min(16, len(self.motor_commands_u)))
+    def controls16(self) -> tuple[float, ...]:
+        """HIL_ACTUATOR_CONTROLS' 16 controls: the motor commands, zero-padded or cut to 16."""
+        u = self.motor_commands_u
+        return u + _ZEROS16[len(u):] if len(u) < 16 else u[:16]
 
 
 _new_estimate = fast_constructor(VehicleEstimate)
@@ -1307,10 +1309,8 @@ class Px4Mock:
     def _send_actuators(self, time_usec: int) -> None:
         a = self._actuators
         flags = M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if a.lockstep else 0
-        u = a.motor_commands_u
-        controls = u + _ZEROS16[len(u):] if len(u) < 16 else u[:16]  # ActuatorControls.controls16, as a tuple
         frame = self._sim_codec.pack(M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, time_usec * 1000, time_usec,
-                                     controls, a.base_mode, flags)
+                                     a.controls16(), a.base_mode, flags)
         self._out.append((self.config.sim_endpoint, frame))
 
 

@@ -159,6 +159,19 @@ class _AxisCov(NamedTuple):
     p00_pred: float  # its [0, 0] element
 
 
+class _StepModel(NamedTuple):
+    """What one step's covariance arithmetic depends on besides the prior: the transition F (and its
+    floats) and process noise Q for the step's dt, which channels (F/T, residual) are present, and the memo
+    of covariance steps by prior bits (``None`` off the nominal dt)."""
+
+    F: Vec
+    Q: Vec
+    F_floats: list[list[float]]
+    has_ft: bool
+    has_res: bool
+    memo: dict[bytes, _AxisCov] | None
+
+
 # a step's result: the new state, its per-axis covariance bytes, gate counters, and f, ḟ as floats
 _StepOut = tuple[KalmanForceState, tuple[bytes, bytes, bytes], tuple[tuple[int, ...], ...], list[float], list[float]]
 
@@ -184,14 +197,15 @@ class KalmanForceEstimator:
         self._R = {p.r_ft_N2: np.eye(1) * p.r_ft_N2, p.r_residual_N2: np.eye(1) * p.r_residual_N2}
         self._P0_bytes, self._P0_00 = self._P0.tobytes(), float(self._P0[0, 0])
         self._P0_sym = _symmetrised(self._P0_bytes)[0]
-        self._F_nominal_floats = self._F_nominal.tolist()
         self._x0 = np.zeros((2, 1))
         self._x0.flags.writeable = False
-        # filterpy's covariance steps for the nominal step by the prior's exact bits, one memo per
-        # combination of channels present (F/T, residual); shared by the estimators of the same model
-        model = (p.dt_nominal_s, p.q_N2_s3, p.r_ft_N2, p.r_residual_N2)
-        self._axis_memos = {channels: _AXIS_MEMOS.setdefault((*model, *channels), {})
-                            for channels in ((False, False), (True, False), (False, True), (True, True))}
+        # the nominal step per combination of channels present (F/T, residual), each with its memo of filterpy's
+        # covariance steps by the prior's exact bits, shared by the estimators of the same model
+        key = (p.dt_nominal_s, p.q_N2_s3, p.r_ft_N2, p.r_residual_N2)
+        F_floats = self._F_nominal.tolist()
+        self._nominal = {(ft, res): _StepModel(self._F_nominal, self._Q_nominal, F_floats, ft, res,
+                                               _AXIS_MEMOS.setdefault((*key, ft, res), {}))
+                         for ft in (False, True) for res in (False, True)}
         self._gated_arrays: dict[tuple[tuple[int, ...], ...], Vec] = {}
         # the state this estimator returned last, with its per-axis covariance bytes, gate counters and floats
         self._last: tuple[KalmanForceState, tuple[bytes, bytes, bytes], tuple[tuple[int, ...], ...],
@@ -234,15 +248,12 @@ class KalmanForceEstimator:
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
         p = self.params
-        memo: dict[bytes, _AxisCov] | None
         if math.isclose(dt_s, p.dt_nominal_s, rel_tol=1e-9, abs_tol=0.0):
-            F, Q = self._F_nominal, self._Q_nominal
-            (f00, f01), (f10, f11) = self._F_nominal_floats
-            memo = self._axis_memos[z_ft is not None, z_res is not None]
+            model = self._nominal[z_ft is not None, z_res is not None]
         else:
             F, Q = constant_rate_model(dt_s, p.q_N2_s3)
-            (f00, f01), (f10, f11) = F.tolist()
-            memo = None
+            model = _StepModel(F, Q, F.tolist(), z_ft is not None, z_res is not None, None)
+        (f00, f01), (f10, f11) = model.F_floats
         last = self._last
         if last is not None and last[0] is state:  # the state this estimator returned last: its floats and bytes
             _, P_axes, gated, f_old, fdot_old = last
@@ -259,10 +270,9 @@ class KalmanForceEstimator:
         n_nonfinite = state.n_nonfinite + n_bad
         out = None
         if gated == _NOT_GATED:
-            out = self._shared_step(state, P_axes, x0, x1, F, Q, memo, z_ft, z_res, n_nonfinite)
+            out = self._shared_step(state, P_axes, x0, x1, model, z_ft, z_res, n_nonfinite)
         if out is None:
-            out = self._per_axis_step(state, P_axes, gated, f_old, fdot_old, x0, x1, F, Q, memo, z_ft, z_res,
-                                      n_nonfinite)
+            out = self._per_axis_step(state, P_axes, gated, f_old, fdot_old, x0, x1, model, z_ft, z_res, n_nonfinite)
         new_state, P_axes_new, gated_new, f_new, fdot_new = out
         self._last = (new_state, P_axes_new, gated_new, tuple(f_new), tuple(fdot_new))
         return new_state, f_new, fdot_new
@@ -273,9 +283,7 @@ class KalmanForceEstimator:
         P_axes: tuple[bytes, bytes, bytes],
         x0: list[float],
         x1: list[float],
-        F: Vec,
-        Q: Vec,
-        memo: dict[bytes, _AxisCov] | None,
+        model: _StepModel,
         z_ft: list[float] | None,
         z_res: list[float] | None,
         n_nonfinite: int,
@@ -289,9 +297,9 @@ class KalmanForceEstimator:
         P_a, P_b, P_c = P_axes
         if not (P_a == P_b == P_c or _agree(P_a, P_b, P_c)):
             return None
-        cov = self._axis_cov(P_a, F, Q, memo, z_ft is not None, z_res is not None)
+        cov = self._axis_cov(P_a, model)
         gate = self.params.gate_nis
-        for z, s_cov, k0, k1 in ((z_ft, cov[0], cov[1], cov[2]), (z_res, cov[3], cov[4], cov[5])):
+        for z, s_cov, k0, k1 in ((z_ft, cov.s_ft, cov.k0_ft, cov.k1_ft), (z_res, cov.s_res, cov.k0_res, cov.k1_res)):
             if z is None:
                 continue
             e0, e1, e2 = z[0] - x0[0], z[1] - x0[1], z[2] - x0[2]
@@ -318,9 +326,7 @@ class KalmanForceEstimator:
         fdot_old: tuple[float, ...],
         x0_pred: list[float],
         x1_pred: list[float],
-        F: Vec,
-        Q: Vec,
-        memo: dict[bytes, _AxisCov] | None,
+        model: _StepModel,
         z_ft: list[float] | None,
         z_res: list[float] | None,
         n_nonfinite: int,
@@ -329,7 +335,7 @@ class KalmanForceEstimator:
         measurements is gated takes its (memoised) covariance step as in the shared path; the others go
         through :meth:`_gated_axis`."""
         gate = self.params.gate_nis
-        has_ft, has_res = z_ft is not None, z_res is not None
+        has_ft, has_res = model.has_ft, model.has_res
         isfinite = math.isfinite
         f_new = [0.0, 0.0, 0.0]
         fdot_new = [0.0, 0.0, 0.0]
@@ -338,7 +344,7 @@ class KalmanForceEstimator:
         n_gated = state.n_gated
         for axis in range(3):
             x0, x1 = x0_pred[axis], x1_pred[axis]
-            cov = self._axis_cov(P_axes[axis], F, Q, memo, has_ft, has_res)
+            cov = self._axis_cov(P_axes[axis], model)
             accepted = True
             if z_ft is not None:
                 y = z_ft[axis] - x0
@@ -421,31 +427,30 @@ class KalmanForceEstimator:
             x0, x1, P_sym = f_old[axis], fdot_old[axis], self._P0_sym
         return x0, x1, P_sym, n_gated
 
-    def _axis_cov(
-        self, P: bytes, F: Vec, Q: Vec, memo: dict[bytes, _AxisCov] | None, has_ft: bool, has_res: bool
-    ) -> _AxisCov:
+    def _axis_cov(self, P: bytes, model: _StepModel) -> _AxisCov:
         """filterpy's covariance step of one axis from the prior covariance with bytes ``P``: predict, then
-        update with each channel present (see :class:`_AxisCov`).
+        update with each channel of ``model`` present (see :class:`_AxisCov`).
 
         The gains and covariances do not depend on the measurements or the state, only on the prior
-        covariance: for the nominal step they are memoised by the prior's exact bits (``memo``), so
+        covariance: for the nominal step they are memoised by the prior's exact bits (``model.memo``), so
         filterpy runs while the Riccati recursion moves (after start-up, a gated sample or a reset) and
         not once it has reached its fixed point, where every tick would recompute the same numbers."""
+        memo = model.memo
         if memo is not None and (hit := memo.get(P)) is not None:
             return hit
         kf = self._kf
         kf.x = self._x0  # filterpy rebinds x and P, never writes into them
         kf.P = np.frombuffer(P, dtype=np.float64).reshape(2, 2)
-        kf.predict(F=F, Q=Q)
+        kf.predict(F=model.F, Q=model.Q)
         P_pred, p00_pred = kf.P.tobytes(), float(kf.P[0, 0])
         p = self.params
         P_post, p00 = P_pred, p00_pred
         s_ft = s_res = math.nan
         k0_ft = k1_ft = k0_res = k1_res = 0.0
-        if has_ft:
+        if model.has_ft:
             s_ft = p00 + p.r_ft_N2
             k0_ft, k1_ft, P_post, p00 = self._filterpy_update(P_post, p.r_ft_N2)
-        if has_res:
+        if model.has_res:
             s_res = p00 + p.r_residual_N2
             k0_res, k1_res, P_post, p00 = self._filterpy_update(P_post, p.r_residual_N2)
         P_sym, finite = _symmetrised(P_post)

@@ -273,7 +273,7 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
         node_wait_ns = 0
         due_hil, due_ag, due_sup = t >= next_hil, t >= next_ag, t >= next_sup
         if due_hil or due_ag or due_sup:
-            if due_hil and not state_is_sane(ps, math.inf) and not _state_finite(ps):  # (the sane check is cheaper)
+            if due_hil and not _state_finite(ps):
                 raise PlantError(f"physics diverged: non-finite state at t_run = {ps.t_ns * 1e-9:.3f} s "
                                  f"(vehicles {_nonfinite_vehicles(ps)}, object finite: "
                                  f"{bool(np.all(np.isfinite(ps.object.p_W)))})")
@@ -384,10 +384,7 @@ def _reput(pub: TypedPublisher[Any], msg: Any) -> Callable[[list[int]], None]:
 
 
 def _state_finite(ps: PlantState) -> bool:
-    o = ps.object
-    if not (np.all(np.isfinite(o.p_W)) and np.all(np.isfinite(o.v_W)) and np.all(np.isfinite(o.q_WO))):
-        return False
-    return not _nonfinite_vehicles(ps)
+    return state_is_sane(ps, math.inf)  # |x| < inf: the finiteness test, in one comparison over the whole state
 
 
 def _nonfinite_vehicles(ps: PlantState) -> list[int]:

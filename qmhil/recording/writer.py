@@ -161,12 +161,8 @@ class McapRecorder:
             ch = self._channel(topic, t_ns, fields)
         seq = ch.seq
         ch.seq = seq + 1
-        log_ns = t_ns if log_time_ns is None else log_time_ns
-        self._add_message(ch.id, log_ns, _ENCODER.encode({"t_ns": t_ns, **fields} if ch.stamp else fields), t_ns, seq)
-        self.messages_written += 1
-        nxt = self._next_flush_ns
-        if nxt is None or log_ns >= nxt:
-            self._flushed_at(log_ns)
+        data = _ENCODER.encode({"t_ns": t_ns, **fields} if ch.stamp else fields)
+        self._add(ch.id, t_ns if log_time_ns is None else log_time_ns, t_ns, seq, data)
 
     def write_raw(self, topic: str, data: bytes, publish_time_ns: int, log_time_ns: int) -> None:
         """Record an already-encoded JSON payload unchanged on ``/topic`` (registered with ``stamp=False``)."""
@@ -175,19 +171,19 @@ class McapRecorder:
             ch = self._channel(topic, publish_time_ns, {})
         seq = ch.seq
         ch.seq = seq + 1
-        self._add_message(ch.id, log_time_ns, data, publish_time_ns, seq)
+        self._add(ch.id, log_time_ns, publish_time_ns, seq, data)
+
+    def _add(self, cid: int, log_ns: int, publish_ns: int, seq: int, data: bytes) -> None:
+        """Add one message; the first one starts the flush period, a later one a period after the last flush
+        finishes the chunk and flushes the file."""
+        self._add_message(cid, log_ns, data, publish_ns, seq)
         self.messages_written += 1
         nxt = self._next_flush_ns
-        if nxt is None or log_time_ns >= nxt:
-            self._flushed_at(log_time_ns)
-
-    def _flushed_at(self, log_ns: int) -> None:
-        """A message logged at ``log_ns`` was added: the first one starts the flush period, a later one (a period
-        after the last flush) finishes the chunk and flushes the file."""
-        if self._next_flush_ns is not None:
-            assert self._w is not None
-            self._w.flush()
-        self._next_flush_ns = log_ns + self._flush_period_ns
+        if nxt is None or log_ns >= nxt:
+            if nxt is not None:
+                assert self._w is not None
+                self._w.flush()
+            self._next_flush_ns = log_ns + self._flush_period_ns
 
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """A metadata record now (MCAP allows them anywhere before the summary section)."""
