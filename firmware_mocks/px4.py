@@ -518,7 +518,11 @@ class Px4Mock:
 
     def tick(self, now_ns: int, vehicle_state: VehicleStateLike | None = None) -> None:
         """Advance the mock to ``now_ns``: failsafes, control steps at the control rate, telemetry."""
-        now_ns = int(now_ns)
+        now_ns = self._advance(int(now_ns), vehicle_state)
+        self._emit_telemetry(now_ns)
+
+    def _advance(self, now_ns: int, vehicle_state: VehicleStateLike | None = None) -> int:
+        """:meth:`tick` without the telemetry: failsafes and the control steps due by ``now_ns``."""
         if vehicle_state is not None:
             self.on_vehicle_state(vehicle_state)
         self._now_ns = max(self._now_ns, now_ns)
@@ -533,7 +537,7 @@ class Px4Mock:
             self._supervise(t)
             self._control_step(t, period / _NS)
             self._next_control_ns += period
-        self._emit_telemetry(now_ns)
+        return now_ns
 
     def receive_sim(self, data: bytes, now_ns: int | None = None) -> None:
         """Bytes from the simulator (TCP stream). Lockstep: each HIL_SENSOR runs the mock once."""
@@ -1256,8 +1260,9 @@ class Px4Mock:
                 omega = np.array(gyro) if updated & 0x38 else e.omega_B
                 accel_B = np.array(acc) if updated & 0x07 else e.accel_B
                 self._estimate = _new_estimate(max(e.t_ns, t_ns), e.q_WB, omega, e.p_WB, e.v_WB, accel_B)
-        self.tick(t_ns if now_ns is None else int(now_ns))
-        self._send_actuators(time_usec)
+        now = self._advance(t_ns if now_ns is None else int(now_ns))
+        self._send_actuators(time_usec)  # the lockstep answer first: the simulator waits for it, not for telemetry
+        self._emit_telemetry(now)
 
     def _fuse_position(self, t_ns: int, q: list[float], p_fix: list[float], v_fix: list[float],
                        accel_B: list[float]) -> tuple[Vec, Vec]:
