@@ -50,7 +50,7 @@ from qmhil.config import Scenario
 from qmhil.procs.common import PARENT_ENV, STATS_PREFIX
 from qmhil.sitl.summary import read_recording, summarize
 
-__all__ = ["Child", "RunOutcome", "main", "child_commands"]
+__all__ = ["PACE_TOLERANCE", "Child", "RunOutcome", "child_commands", "main", "pace_verdict"]
 
 STOP_ORDER = ("plant", "supervisor", "agent", "px4-mock", "recorder", "router")
 _CAUSE_ORDER = ("router", "plant", "recorder", "supervisor", "agent", "px4-mock")
@@ -166,6 +166,11 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if not quiet:
         print(json.dumps(summary, indent=2))
+    pace = summary["sitl"]["pace"]
+    if outcome.ended == "completed" and not pace["kept"] and pace["achieved_speed"] is not None:
+        print(f"qmhil sitl: the run went at {pace['achieved_speed']:.2f}× real time, not the requested {speed:g}× "
+              "(the plant waits for its autopilots and nodes: this machine could not keep up; sitl.loops has each "
+              "process's rate and late share)", file=sys.stderr)
     if outcome.ended == "failed":
         c = outcome.failed_child
         msg = f"qmhil sitl: {outcome.reason}"
@@ -388,10 +393,23 @@ def _summary(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, sp
             "node_lockstep": "--no-node-lockstep" not in next(c for c in kids if c.role == "plant").argv,
             "autopilot_backend": _flag_value(next(c for c in kids if c.role == "agent").argv, "--autopilot-backend"),
             "wall_s": round(wall_s, 3), "processes_started": sum(1 for c in kids if c.popen is not None),
+            "pace": pace_verdict(speed, metrics.get("realtime_factor")),
             "recording": recording, "loops": _loops(processes), "latency_us": _latency(processes),
             "processes": processes,
         },
     }  # fmt: skip
+
+
+PACE_TOLERANCE = 0.95
+"""A run *kept pace* when its real-time factor reached this share of the requested speed."""
+
+
+def pace_verdict(speed: float, realtime_factor: float | None) -> dict[str, Any]:
+    """Whether the run kept the requested ``--speed``: the plant paces the simulated clock against the wall
+    clock, but in lockstep it also waits for every autopilot (and node) answer, so a machine too slow for the
+    team slows the whole world down instead of dropping ticks."""
+    kept = realtime_factor is not None and realtime_factor >= PACE_TOLERANCE * speed
+    return {"requested_speed": speed, "achieved_speed": realtime_factor, "kept": kept}
 
 
 def _latency(processes: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:

@@ -36,6 +36,7 @@ from qmhil.bus import messages as bm
 from qmhil.config import load_scenario
 from qmhil.recording import Recording
 from qmhil.runner.inprocess import run_scenario
+from qmhil.sitl.orchestrator import PACE_TOLERANCE, pace_verdict
 from qmhil.sitl.summary import SITL_KEYS, SUMMARY_KEYS, read_recording
 
 pytestmark = pytest.mark.slow
@@ -76,6 +77,8 @@ def test_team_runs_as_processes_and_stops_cleanly(sitl_run: tuple[int, str, Path
     pids = child_pids(out)
     assert len(pids) == s["processes_started"]
     assert not [n for n, pid in pids.items() if running(pid)], "children left running"
+    # a run slower than its --speed says so in one line (still exit 0: it completed)
+    assert ("not the requested" in err) == (not s["pace"]["kept"]), (s["pace"], err[-500:])
 
 
 def test_summary_has_the_inprocess_fields(sitl_run: tuple[int, str, Path], inprocess_summary: dict[str, Any]) -> None:
@@ -94,6 +97,17 @@ def test_summary_has_the_inprocess_fields(sitl_run: tuple[int, str, Path], inpro
     lat = summary["sitl"]["latency_us"]
     for path in ("plant_autopilots_hil", "plant_agents_bus", "plant_supervisor_bus"):
         assert lat[path]["p50"] > 0 and lat[path]["p99"] >= lat[path]["p50"]
+    pace = summary["sitl"]["pace"]  # whether the run kept its --speed, from the recording's real-time factor
+    assert pace["requested_speed"] == summary["sitl"]["speed"]
+    assert pace["achieved_speed"] == summary["realtime_factor"] > 0
+    assert pace["kept"] == (summary["realtime_factor"] >= PACE_TOLERANCE * pace["requested_speed"])
+
+
+def test_the_pace_verdict_compares_the_real_time_factor_with_the_requested_speed() -> None:
+    assert pace_verdict(1.0, 0.97) == {"requested_speed": 1.0, "achieved_speed": 0.97, "kept": True}
+    assert not pace_verdict(1.0, 0.55)["kept"]
+    assert pace_verdict(4.0, 3.9)["kept"] and not pace_verdict(4.0, 2.0)["kept"]
+    assert not pace_verdict(1.0, None)["kept"]  # no real-time factor (an unreadable recording): not kept
 
 
 def test_messages_flowed_on_every_wire(sitl_run: tuple[int, str, Path]) -> None:
