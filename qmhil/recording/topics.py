@@ -12,7 +12,7 @@ topic                             rate            content
 ``vehicle/<i>/status``            agent           agent output: force estimates, desired force, setpoints
 ``truth/object``                  supervisor      true object pose at the supervisor tick
 ``truth/contacts``                agent           true contact force on each end-effector at the agent tick
-``truth/tick``                    plant           grasp engaged flags, min friction margin, env contact, counters
+``truth/tick``                    agent + events  grasp engaged flags, min friction margin, env contact, counters
 ``plant/truth``                   plant / 10      full ground truth (vehicle configurations, contacts, object)
 ``tf``                            20 Hz           ``foxglove.FrameTransform`` per frame (object, bases, EEs)
 ``scene``                         20 Hz           ``foxglove.SceneUpdate``: object, bases, rotors, links, world
@@ -91,7 +91,10 @@ SPECS: dict[str, TopicSpec] = {
     "truth/tick": TopicSpec("qmhil.truth.Tick", _stamped("qmhil.truth.Tick", {
         "engaged": arr(BOOL), "margin_min_N": NUM | {"description": "smallest μ f_n − |f_t| over engaged grasps"},
         "env_contact": BOOL, "slip_events": INT, "contact_losses": INT,
-    }, "what the metrics need at every plant tick")),
+    }, "what the metrics need of every plant tick: one message per window of plant ticks (the runner's: an agent "
+       "period) and one at each tick where a grasp engages or releases, the environment contact changes or a "
+       "counter moves; the flags and counters are the message's tick's, the margin the smallest over the ticks "
+       "since the previous message")),
     "plant/truth": TopicSpec("qmhil.truth.Plant", _stamped("qmhil.truth.Plant", {
         "object": obj({"p_W": vec(3), "v_W": vec(3), "q_WO": vec(4), "mass_kg": NUM}),
         "vehicles": arr(obj({"q": _NUMS | {"description": "[p_WB; yaw, pitch, roll; θ]"}, "v": _NUMS,
@@ -148,8 +151,18 @@ class RunTopics:
     """
 
     def __init__(self, plant: Any, sink: Sink | None, metrics: Any, *, scene_hz: float = SCENE_HZ,
-                 truth_decimation: int = TRUTH_DECIMATION) -> None:
+                 truth_decimation: int = TRUTH_DECIMATION, tick_window: int | None = None) -> None:
         self.sink = sink
+        if tick_window is None:  # an agent period of the plant's scenario (1 without one)
+            rates = getattr(getattr(plant, "sc", None), "rates", None)
+            tick_window = round(rates.plant_hz / rates.agent_hz) if rates is not None else 1
+        self.tick_window = max(1, int(tick_window))
+        """``truth/tick`` at every this many plant ticks (step ``k`` with ``k + 1`` a multiple), and at the ticks
+        where a contact or a counter changes."""
+        self._tick_margin = math.inf  # smallest margin of the open window's ticks
+        # the last emitted tick's flags and counters; before the first, what the metrics assume: all engaged
+        self._tick_last: tuple[int, list[bool], bool, int, int] | None = None
+        self._tick_pending: tuple[int, list[bool], bool, int, int] | None = None  # the open window's newest
         self.metrics = metrics
         self._on_message = metrics.on_message
         self._plant = plant
@@ -194,7 +207,7 @@ class RunTopics:
 
     def plant(self, k: int, ps: Any) -> None:
         """After plant step ``k`` (``ps.t_ns`` = (k + 1) plant periods)."""
-        margin = math.inf
+        margin = self._tick_margin
         engaged = []
         for c in ps.contacts:
             e = bool(c.engaged)
@@ -203,12 +216,15 @@ class RunTopics:
             if e and m < margin:  # NaN never compares smaller: a diverged contact is skipped
                 margin = m
         t_ns = ps.t_ns
-        self.emit("truth/tick", t_ns, {
-            "engaged": engaged,
-            "margin_min_N": float(margin) if math.isfinite(margin) else None,
-            "env_contact": bool(ps.env_in_contact), "slip_events": int(ps.slip_events),
-            "contact_losses": int(ps.contact_losses),
-        })
+        tick = (t_ns, engaged, bool(ps.env_in_contact), int(ps.slip_events), int(ps.contact_losses))
+        last = self._tick_last
+        if last is None:
+            last = self._tick_last = (0, [True] * len(engaged), False, 0, 0)
+        if (k + 1) % self.tick_window == 0 or engaged != last[1] or tick[2:] != last[2:]:
+            self._emit_tick(tick, margin)  # a window's end, or a contact or counter changed: at this very tick
+        else:
+            self._tick_margin = margin
+            self._tick_pending = tick
         sink = self.sink
         if sink is None:
             return
@@ -244,7 +260,21 @@ class RunTopics:
             return None
         return functools.partial(self.mavlink, vehicle)
 
+    def _emit_tick(self, tick: tuple[int, list[bool], bool, int, int], margin: float) -> None:
+        t_ns, engaged, env, slips, losses = tick
+        self.emit("truth/tick", t_ns, {
+            "engaged": engaged, "margin_min_N": float(margin) if math.isfinite(margin) else None,
+            "env_contact": env, "slip_events": slips, "contact_losses": losses,
+        })
+        self._tick_last, self._tick_pending, self._tick_margin = tick, None, math.inf
+
+    def flush_ticks(self) -> None:
+        """Emit the ``truth/tick`` window still open (the run's last plant tick; :meth:`end` calls it)."""
+        if self._tick_pending is not None:
+            self._emit_tick(self._tick_pending, self._tick_margin)
+
     def end(self, t_ns: int, duration_s: float, wall_s: float, steps: int, preroll_s: float = 0.0,
             preroll_wall_s: float = 0.0) -> None:
+        self.flush_ticks()
         self.emit("run/end", t_ns, {"duration_s": duration_s, "wall_s": wall_s, "steps": steps,
                                     "preroll_s": preroll_s, "preroll_wall_s": preroll_wall_s})

@@ -8,8 +8,9 @@ Topics used (without the leading ``/``), each at the sampling its metric needs:
 * ``truth/object`` and ``object/reference`` at the supervisor tick: object position error;
 * ``supervisor/allocation``: solve time (µs), feasibility, mass estimate;
 * ``truth/contacts`` and ``vehicle/<i>/status`` at the agent tick: true, desired, estimated contact force;
-* ``truth/tick`` at every plant tick: grasp engaged flags, smallest friction margin, environment contact,
-  slip and contact-loss counters; its last ``t_ns`` is the run's duration;
+* ``truth/tick`` of every plant tick (a message per agent period and per contact event, see the topic): grasp
+  engaged flags, smallest friction margin, environment contact, slip and contact-loss counters; its last ``t_ns``
+  is the run's duration;
 * ``run/end``: the wall time of the run (for the real-time factor), absent in a killed run's recording.
 
 ``None`` in a numeric field (how the recorder writes NaN) counts as NaN; a summary value that is not finite

@@ -41,7 +41,8 @@ def test_info(fig5_out, capsys):
     assert d["closed_cleanly"] and d["trailing_bytes"] == 0
     assert abs(d["duration_s"] - 1.0) < 1e-9
     ch = {c["topic"]: c for c in d["channels"]}
-    assert ch["/truth/tick"]["count"] == 1000 and abs(ch["/truth/tick"]["rate_hz"] - 1000.0) < 1.0
+    # an agent period's window of plant ticks per message (fig5's grasps hold: no event messages in 1 s)
+    assert ch["/truth/tick"]["count"] == 200 and abs(ch["/truth/tick"]["rate_hz"] - 200.0) < 1.0
     assert ch["/tf"]["schema"] == "foxglove.FrameTransform" and ch["/tf"]["gaps"] == []
     assert all(c["schema"] for c in d["channels"])
     assert main(["log", "info", str(fig5_out / "run.mcap")]) == 0

@@ -61,8 +61,9 @@ def test_sigkill_leaves_a_readable_file(tmp_path, capsys):
     assert info["trailing_bytes"] < 2 * 1024 * 1024
     ch = {c["topic"]: c for c in info["channels"]}
     tick = ch["/truth/tick"]
-    # every plant tick from the first to the last flushed one, no holes: the file is good up to its last flush
-    assert tick["gaps"] == [] and tick["count"] == tick["last_ns"] // 1_000_000
+    # every agent period's window of plant ticks (and any contact event's tick) from the first to the last flushed
+    # one, no holes: the file is good up to its last flush
+    assert tick["gaps"] == [] and tick["count"] >= tick["last_ns"] // 5_000_000
     assert tick["last_ns"] >= 1_000_000_000  # at least one once-a-second flush happened
     assert set(ch) >= {"/truth/object", "/supervisor/allocation", "/vehicle/0/status", "/tf", "/scene"}
     assert "/run/end" not in ch

@@ -46,7 +46,8 @@ def test_every_channel_has_a_schema_and_every_message_validates(fig5_run):
 
 def test_topics_are_sampled_where_the_metrics_use_them(fig5_run):
     counts = Counter(m.topic for m in Recording(fig5_run / "run.mcap").messages())
-    assert counts["/truth/tick"] == 1000  # every plant tick (1 kHz)
+    # every plant tick, in a window per agent period (200 Hz; fig5's grasps hold: no contact-event messages)
+    assert counts["/truth/tick"] == 200
     assert counts["/truth/object"] == counts["/object/reference"] == counts["/supervisor/allocation"] == 100
     assert counts["/truth/contacts"] == counts["/vehicle/0/status"] == 200
     assert counts["/plant/truth"] == 100
