@@ -31,6 +31,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -156,9 +157,12 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
                           duration_s=duration, autopilot_backend=autopilot_backend)
     timeout = run_timeout_s if run_timeout_s is not None else 60.0 + 30.0 * duration / speed
     wall0 = time.monotonic()
-    with _interrupt_flag() as interrupted:
+    with _interrupt_flag() as interrupted, ThreadPoolExecutor(1, thread_name_prefix="trim") as pool:
+        # the mocks' trimmed-hover integrators, once for all while the router and recorder start (each mock
+        # would otherwise build the team's plant and allocator itself: ≈ 1.5 s of CPU apiece at start-up)
+        trims = pool.submit(_bench_trims, sc)
         try:
-            outcome = _run(sc, kids, out_dir, duration, startup_timeout_s, timeout, interrupted, err, quiet)
+            outcome = _run(sc, kids, out_dir, duration, startup_timeout_s, timeout, interrupted, err, quiet, trims)
         finally:
             _stop_all(kids)
     wall = time.monotonic() - wall0
@@ -190,8 +194,30 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
 
 
 # ---------------------------------------------------------------------------------------------- running
+def _bench_trims(sc: Scenario) -> list[tuple[float, float, float]]:
+    from qmhil.sitl.px4_sitl import bench_trims
+
+    return bench_trims(sc)
+
+
+def _hand_trims(kids: list[Child], trims: Future[list[tuple[float, float, float]]], timeout_s: float) -> None:
+    """Give every mock still to start its ``--bench-trim`` (a mock without one computes it itself: also when
+    computing them here failed, so that its own log says why)."""
+    try:
+        values = trims.result(timeout=timeout_s)
+    except Exception:  # noqa: BLE001 - the mocks then compute (and report) it themselves
+        return
+    for c in kids:
+        if c.role == "px4-mock" and c.popen is None and not any(a.startswith("--bench-trim") for a in c.argv):
+            inst = _flag_value(c.argv, "--instance")
+            if inst is not None and 0 <= int(inst) < len(values):
+                # one argument with "=": a value starting with "-" would read as an option
+                c.argv.append("--bench-trim=" + ",".join(repr(float(x)) for x in values[int(inst)]))
+
+
 def _run(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, startup_timeout_s: float,
-         run_timeout_s: float, interrupted: list[bool], err: Console, quiet: bool) -> RunOutcome:
+         run_timeout_s: float, interrupted: list[bool], err: Console, quiet: bool,
+         trims: Future[list[tuple[float, float, float]]] | None = None) -> RunOutcome:
     env = _child_env()
     by_name = {c.name: c for c in kids}
     host, port = _tcp_endpoint(sc.network.zenoh_router_endpoint)
@@ -219,6 +245,8 @@ def _run(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, startu
             if time.monotonic() > deadline:
                 return RunOutcome("failed", "the recorder never joined the bus", by_name["recorder"])
             time.sleep(0.05)
+        if trims is not None:
+            _hand_trims(kids, trims, max(1.0, deadline - time.monotonic()))
         for c in kids:
             if c.popen is None:
                 _start(c, out_dir, env)

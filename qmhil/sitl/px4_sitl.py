@@ -13,6 +13,7 @@ handed to the mock stamped with the newest simulator time. System id ``i + 1``, 
 from __future__ import annotations
 
 import argparse
+import math
 import select
 import socket
 import sys
@@ -28,7 +29,7 @@ from qmhil.procs.common import emit_stats, log, stop_on_signals
 if TYPE_CHECKING:
     from qmhil.plant import Plant, PlantState
 
-__all__ = ["bench_trim", "cli", "main", "mock_config"]
+__all__ = ["bench_trim", "bench_trims", "cli", "main", "mock_config"]
 
 _GCS_LOCAL_BASE = 18570
 
@@ -65,15 +66,28 @@ def bench_trim(sc: Scenario, instance: int, plant: Plant | None = None, ps: Plan
                                  ps.vehicles[instance].q, ps.contacts[instance].f_e_W)
 
 
-def main(scenario: Scenario, instance: int, *, gcs: bool = False) -> int:
+def bench_trims(sc: Scenario) -> list[tuple[float, float, float]]:
+    """:func:`bench_trim` of every vehicle, from one plant (what ``qmhil sitl`` hands its mocks)."""
+    from qmhil.plant import Plant
+    from qmhil.procs.plant import initial_plant_state
+
+    plant = Plant(sc)
+    ps = initial_plant_state(sc, plant)
+    return [bench_trim(sc, i, plant, ps) for i in range(len(sc.vehicles))]
+
+
+def main(scenario: Scenario, instance: int, *, gcs: bool = False,
+         bench_rate_integrator: tuple[float, float, float] | None = None) -> int:
     """Run mock autopilot ``instance`` until SIGINT/SIGTERM or the simulator closes the connection (exit 0);
-    exit 3 if the connection breaks."""
+    exit 3 if the connection breaks. ``bench_rate_integrator``: the trimmed hover's, if the caller has it (the
+    mock computes it otherwise: the team's plant and its initial allocation, ≈ 1.5 s of imports and set-up)."""
     sc = scenario
     if not 0 <= instance < len(sc.vehicles):
         raise ConfigError(f"--instance {instance}: the scenario has {len(sc.vehicles)} vehicles")
     net = sc.network
     name = f"px4-mock {instance}"
-    mock = Px4Mock(mock_config(sc, instance, bench_rate_integrator=bench_trim(sc, instance), gcs=gcs))
+    trim = bench_rate_integrator if bench_rate_integrator is not None else bench_trim(sc, instance)
+    mock = Px4Mock(mock_config(sc, instance, bench_rate_integrator=trim, gcs=gcs))
     api = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     api.bind((net.host, net.mavlink_autopilot_port_base + instance))
     api.setblocking(False)
@@ -204,7 +218,20 @@ def cli(argv: list[str] | None = None) -> int:
     p.add_argument("--instance", "-i", type=int, required=True, help="vehicle index (0-based)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario field")
     p.add_argument("--gcs", action="store_true", help="also serve a GCS link (udp 18570+i -> network.mavlink_gcs_port)")
+    p.add_argument("--bench-trim", metavar="X,Y,Z", help="the trimmed hover's rate integrator (rad/s², body FRD), "
+                   "as qmhil sitl computes it once for every mock (default: computed here from the scenario)")
     args = p.parse_args(argv)
+    trim: tuple[float, float, float] | None = None
+    if args.bench_trim is not None:
+        try:
+            x, y, z = (float(v) for v in args.bench_trim.split(","))
+        except ValueError:
+            x = y = z = math.nan
+        if not all(map(math.isfinite, (x, y, z))):
+            print(f"qmhil-px4-mock: --bench-trim {args.bench_trim!r}: expected three finite numbers X,Y,Z",
+                  file=sys.stderr)
+            return 2
+        trim = (x, y, z)
     overrides: dict[str, Any] = {}
     for item in args.set:
         key, _, raw = item.partition("=")
@@ -213,7 +240,7 @@ def cli(argv: list[str] | None = None) -> int:
         except json.JSONDecodeError:
             overrides[key] = raw
     try:
-        return main(load_scenario(args.scenario, overrides), args.instance, gcs=args.gcs)
+        return main(load_scenario(args.scenario, overrides), args.instance, gcs=args.gcs, bench_rate_integrator=trim)
     except ConfigError as e:
         print(f"qmhil-px4-mock: config error: {e}", file=sys.stderr)
         return 2

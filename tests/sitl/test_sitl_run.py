@@ -37,6 +37,7 @@ from qmhil.config import load_scenario
 from qmhil.recording import Recording
 from qmhil.runner.inprocess import run_scenario
 from qmhil.sitl.orchestrator import PACE_TOLERANCE, pace_verdict
+from qmhil.sitl.px4_sitl import bench_trim, bench_trims
 from qmhil.sitl.summary import SITL_KEYS, SUMMARY_KEYS, read_recording
 
 pytestmark = pytest.mark.slow
@@ -101,6 +102,18 @@ def test_summary_has_the_inprocess_fields(sitl_run: tuple[int, str, Path], inpro
     assert pace["requested_speed"] == summary["sitl"]["speed"]
     assert pace["achieved_speed"] == summary["realtime_factor"] > 0
     assert pace["kept"] == (summary["realtime_factor"] >= PACE_TOLERANCE * pace["requested_speed"])
+
+
+def test_the_mocks_get_the_trim_computed_once(sitl_run: tuple[int, str, Path]) -> None:
+    _, _, out = sitl_run
+    table = json.loads((out / "processes.json").read_text())
+    trims = bench_trims(load_scenario(TRANSPORT))
+    for i in range(3):
+        argv = table[f"px4-mock-{i}"]["argv"]
+        (flag,) = [a for a in argv if a.startswith("--bench-trim=")]
+        got = tuple(float(x) for x in flag.partition("=")[2].split(","))
+        assert got == trims[i] == bench_trim(load_scenario(TRANSPORT), i)  # exact: repr round-trips a float
+    assert len(set(trims)) == 3  # each vehicle its own (its arm's moment)
 
 
 def test_the_pace_verdict_compares_the_real_time_factor_with_the_requested_speed() -> None:
