@@ -57,7 +57,9 @@ def run(sim_s: float = 1.0, repeats: int = 3, fig5_s: float | None = None,
     rows = []
     for name in scenarios:
         sc = load_scenario(CONFIGS / name)
-        s = (fig5_s if fig5_s is not None else sc.duration_s) if name == "paper_fig5.toml" else sim_s
+        s = sim_s
+        if name == "paper_fig5.toml":
+            s = sc.duration_s if fig5_s is None else fig5_s
         loop, whole, recorded = [], [], []
         for _ in range(repeats):
             lp, wh = run_once(sc, s, record=False)

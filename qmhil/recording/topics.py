@@ -220,7 +220,7 @@ class RunTopics:
         last = self._tick_last
         if last is None:
             last = self._tick_last = (0, [True] * len(engaged), False, 0, 0)
-        if (k + 1) % self.tick_window == 0 or engaged != last[1] or tick[2:] != last[2:]:
+        if (k + 1) % self.tick_window == 0 or tick[1:] != last[1:]:
             self._emit_tick(tick, margin)  # a window's end, or a contact or counter changed: at this very tick
         else:
             self._tick_margin = margin

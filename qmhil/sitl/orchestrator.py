@@ -208,11 +208,10 @@ def _hand_trims(kids: list[Child], trims: Future[list[tuple[float, float, float]
     except Exception:  # noqa: BLE001 - the mocks then compute (and report) it themselves
         return
     for c in kids:
-        if c.role == "px4-mock" and c.popen is None and not any(a.startswith("--bench-trim") for a in c.argv):
-            inst = _flag_value(c.argv, "--instance")
-            if inst is not None and 0 <= int(inst) < len(values):
-                # one argument with "=": a value starting with "-" would read as an option
-                c.argv.append("--bench-trim=" + ",".join(repr(float(x)) for x in values[int(inst)]))
+        if c.role == "px4-mock" and c.popen is None:
+            trim = values[int(c.argv[c.argv.index("--instance") + 1])]
+            # one argument with "=": a value starting with "-" would read as an option
+            c.argv.append("--bench-trim=" + ",".join(repr(float(x)) for x in trim))
 
 
 def _run(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, startup_timeout_s: float,
