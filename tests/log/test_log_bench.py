@@ -2,7 +2,8 @@
 
 from collections import Counter
 
-from qmhil.bench.log import measure_summary, synthesise
+from qmhil.bench.log import CONFIGS, measure_summary, synthesise
+from qmhil.config import load_scenario
 from qmhil.log.summary import recompute
 from qmhil.recording import Recording
 
@@ -16,8 +17,14 @@ def test_synthetic_recording_has_the_real_topics_and_rates(fig5_out, tmp_path):
     vehicles = {t for t in syn if t.startswith("/vehicle/")}
     assert len(vehicles) == 6
     assert set(syn) - vehicles == {t for t in real if not t.startswith("/vehicle/")}
-    for t in ("/truth/tick", "/truth/contacts", "/supervisor/allocation", "/plant/truth", "/scene"):
-        assert syn[t] == real[t], t  # both 1 s long
+    # both 1 s long; the per-tick truth comes at the agent rate, the allocation at the supervisor's, the plant's
+    # full truth every 10th plant tick and the scene at 20 Hz
+    fig5, team = load_scenario(CONFIGS / "paper_fig5.toml").rates, load_scenario(CONFIGS / "transport6.toml").rates
+    per_agent, per_sup = team.agent_hz / fig5.agent_hz, team.supervisor_hz / fig5.supervisor_hz
+    scale = {"/truth/tick": per_agent, "/truth/contacts": per_agent, "/plant/truth": 1.0,
+             "/supervisor/allocation": per_sup, "/scene": 1.0}
+    for t, k in scale.items():
+        assert syn[t] == round(real[t] * k), t
     s = recompute(path)
     assert s["scenario"] == "transport6" and len(s["force_err_rms_n"]) == 6
     m = measure_summary(path)
