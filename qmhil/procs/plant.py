@@ -48,6 +48,7 @@ from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic
 from qmhil.plant import Plant, PlantState, state_is_sane
 from qmhil.procs.common import LoopMeter, bus_config, emit_stats, log, stop_on_signals
 from qmhil.sitl.hil import StreamFramer, armed, hil_frames, motor_commands
+from qmhil.sitl.hil import load_kernel as load_hil_kernel
 
 __all__ = ["ContactLog", "initial_plant_state", "main"]
 
@@ -244,6 +245,7 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
          duration_s: float | None, sync: NodeSync | None) -> dict[str, Any]:
     plant = Plant(sc)
     plant.load_kernels()  # before the autopilots' first lockstep wait, not inside it
+    load_hil_kernel()
     rng = np.random.default_rng(sc.random_seed)
     ps = initial_plant_state(sc, plant)
     n = len(sc.vehicles)

@@ -64,6 +64,7 @@ from qmhil.procs.common import ParamReadback
 from qmhil.recording.topics import RunTopics
 from qmhil.runner.metrics import MetricsAccumulator
 from qmhil.sitl.hil import StreamFramer, hil_frames, motor_commands
+from qmhil.sitl.hil import load_kernel as load_hil_kernel
 from qmhil.sitl.px4_sitl import bench_trim, mock_config
 
 __all__ = ["MAX_PREROLL_S", "TELEMETRY_TTL_S", "RunResult", "VehicleWires", "run_scenario"]
@@ -156,6 +157,7 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     duration = sc.duration_s if duration_s is None else duration_s
     plant = Plant(sc)
     plant.load_kernels()  # not inside the timed loop
+    load_hil_kernel()
     sup = SupervisorLogic(sc)
     n = len(sc.vehicles)
     agents = [AgentLogic(sc, i) for i in range(n)]

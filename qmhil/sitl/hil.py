@@ -11,15 +11,19 @@ velocity 1 cm/s, acceleration 1 mG in HIL_STATE_QUATERNION.
 
 from __future__ import annotations
 
+import functools
 import math
+import sys
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from qmhil.link.codec import MavCodec, complete_frames_prefix, mavlink
 from qmhil.plant.physics import VehicleSensors
+from qmhil.sitl import _hil_kernel as _hk
 
-__all__ = ["HOME", "StreamFramer", "armed", "hil_frames", "hil_messages", "motor_commands"]
+__all__ = ["HOME", "StreamFramer", "armed", "hil_frames", "hil_messages", "load_kernel", "motor_commands"]
 
 HOME = (47.397742, 8.545594, 488.0)
 """Home latitude, longitude (deg) and altitude AMSL (m): PX4 SITL's (and the mock's) default."""
@@ -36,7 +40,38 @@ def hil_messages(mav: Any, t_ns: int, s: VehicleSensors, home: tuple[float, floa
 
 
 def hil_frames(codec: MavCodec, t_ns: int, s: VehicleSensors, home: tuple[float, float, float] = HOME) -> bytes:
-    """The bytes of :func:`hil_messages` encoded by ``codec`` (same frames, no pymavlink objects)."""
+    """The bytes of :func:`hil_messages` encoded by ``codec`` (same frames, no pymavlink objects).
+
+    An unsigned codec's pair comes from the compiled encoder (:mod:`qmhil.sitl._hil_kernel`: byte for byte
+    the frames of the Python path, 3.0 instead of 8.3 µs a pair measured). A signing codec, arguments of
+    other types (lists, int or read-only arrays, a non-float home, a non-int or out-of-range ``t_ns``) and
+    values the Python path rejects or packs as non-finite floats take the Python path, the reference."""
+    mav = codec.mav
+    if not mav.signing.sign_outgoing and type(t_ns) is int and 0 <= t_ns <= _INT64_MAX:
+        pair = _compiled_pair()
+        if pair is not None:
+            lat0, lon0, alt0 = home
+            if home is HOME or (type(lat0) is float and type(lon0) is float and type(alt0) is float):
+                out = bytearray(_hk.FRAMES_MAX)
+                try:
+                    n = pair(s.p_WB, s.v_WB, s.q_WB, s.omega_B, s.accel_B, t_ns, lat0, lon0, alt0, mav.seq,
+                             mav.srcSystem, mav.srcComponent, out)
+                except TypeError:  # not the compiled signature (only that one exists: nothing is compiled)
+                    n = -1
+                if n > 0:
+                    mav.seq = (mav.seq + 2) % 256  # two frames, as two ``pack`` calls
+                    return bytes(out[:n])
+    return _python_frames(codec, t_ns, s, home)
+
+
+def load_kernel() -> None:
+    """Load the compiled encoder from numba's disk cache (compiling it once per machine, seconds), so that
+    the first :func:`hil_frames` of a timed loop does not pay for it; otherwise it loads on first use."""
+    _compiled_pair()
+
+
+def _python_frames(codec: MavCodec, t_ns: int, s: VehicleSensors, home: tuple[float, float, float]) -> bytes:
+    """The reference encoder: :func:`_hil_fields` and two :meth:`MavCodec.pack` calls."""
     state, sensor = _hil_fields(t_ns, s, home)
     return (codec.pack(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, t_ns, *state)
             + codec.pack(mavlink.MAVLINK_MSG_ID_HIL_SENSOR, t_ns, *sensor))
@@ -72,6 +107,31 @@ def _i16(x: float) -> int:
     """Round half to even, clipped to ±32767 (numpy's round/clip on one float; int16 wire fields)."""
     r = round(x)
     return -32767 if r < -32767 else (32767 if r > 32767 else r)
+
+
+_INT64_MAX = 2**63 - 1
+_KERNEL_LAYOUT = {
+    _hk.MSGID_HIL_STATE_QUATERNION: ("<Q4ffffiiihhhHHhhh", 4),
+    _hk.MSGID_HIL_SENSOR: ("<QfffffffffffffIB", 108),
+}
+"""The payload formats and CRC_EXTRA the kernel writes; pymavlink's dialect must say the same."""
+
+
+@functools.cache
+def _compiled_pair() -> Callable[..., int] | None:
+    """:func:`qmhil.sitl._hil_kernel.hil_pair` compiled for its one signature with further compilation off
+    (other argument types raise TypeError instead of compiling a variant), or None where the kernel is not
+    used: ``NUMBA_DISABLE_JIT=1`` (the Python path is then the faster one), a big-endian host, or a pymavlink
+    whose message layout is not the kernel's."""
+    pair = _hk.hil_pair
+    compile_signature = getattr(pair, "compile", None)  # absent with NUMBA_DISABLE_JIT=1
+    layout = {mid: (mavlink.mavlink_map[mid].unpacker.format, mavlink.mavlink_map[mid].crc_extra)
+              for mid in _KERNEL_LAYOUT}
+    if compile_signature is None or sys.byteorder != "little" or layout != _KERNEL_LAYOUT:
+        return None
+    compile_signature(_hk.SIGNATURE)
+    pair.disable_compile()
+    return pair  # type: ignore[no-any-return]
 
 
 def motor_commands(msg: Any, n_rotors: int = 4) -> np.ndarray:
