@@ -30,6 +30,16 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return v
+
+
 def _git_revision() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False,
@@ -140,6 +150,9 @@ def _add_process_commands(sub: Any) -> None:
     pl.add_argument("--connect", help=connect_help)
     pl.add_argument("--no-node-lockstep", action="store_true",
                     help="do not wait for the supervisor's and agents' answers at each instant (free-running nodes)")
+    pl.add_argument("--node-lag", type=_non_negative_int, default=0, metavar="N",
+                    help="node lockstep with N of each node's periods of lag: at an instant, wait for the answers "
+                         "to the instant N periods before (default 0: to this instant)")
     rc = common("record", "record every bus message of the team into one MCAP file")
     rc.add_argument("--out", required=True, help="MCAP file to write")
     rc.add_argument("--duration", type=float, help="the run's requested scenario duration, s (metadata only)")
@@ -151,6 +164,8 @@ def _add_process_commands(sub: Any) -> None:
     st.add_argument("--quiet", action="store_true", help="no live display, no summary print")
     st.add_argument("--no-node-lockstep", action="store_true",
                     help="supervisor and agents free-run against the paced clock (the plant waits for autopilots only)")
+    st.add_argument("--node-lag", type=_non_negative_int, default=0, metavar="N",
+                    help="node lockstep with N periods of lag (passed to the plant; default 0)")
     st.add_argument("--autopilot-backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
                     help=backend_help + "; passed to every agent")
 
@@ -173,7 +188,7 @@ def _dispatch_process(args: argparse.Namespace) -> int:
         from qmhil.procs import plant
 
         return plant.main(sc, speed=args.speed, duration_s=args.duration, endpoint=args.connect,
-                          node_lockstep=not args.no_node_lockstep)
+                          node_lockstep=not args.no_node_lockstep, node_lag=args.node_lag)
     if args.command == "record":
         from qmhil.procs import recorder
 
@@ -182,7 +197,7 @@ def _dispatch_process(args: argparse.Namespace) -> int:
         from qmhil.sitl import orchestrator
 
         return orchestrator.main(sc, set_args=args.set, out=args.out, duration_s=args.duration, speed=args.speed,
-                                 quiet=args.quiet, node_lockstep=not args.no_node_lockstep,
+                                 quiet=args.quiet, node_lockstep=not args.no_node_lockstep, node_lag=args.node_lag,
                                  autopilot_backend=args.autopilot_backend)
     raise AssertionError(args.command)
 

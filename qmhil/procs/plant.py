@@ -18,7 +18,11 @@ Node lockstep (default on): the plant also waits, at each instant it publishes, 
 allocation report and every engaged agent's arm command stamped with that instant, so the companion
 computers never fall behind the simulated world however loaded the machine is (PX4's lockstep, carried
 to the bus nodes); the order within an instant is the in-process runner's (supervisor, agents,
-autopilots, physics). Off: the nodes free-run against the paced clock.
+autopilots, physics). Off: the nodes free-run against the paced clock. ``--node-lag N`` keeps the bound but
+lets it trail by N of each node's periods: at an instant the plant publishes the cues and waits only for the
+answers to the instant N periods before, so the round trips (two Zenoh hops each way and the nodes' compute)
+overlap the integration instead of adding to it; an answer then takes effect when it arrives, up to N periods
+late, as with free-running nodes, and a node further behind stops the world.
 
 Zenoh: ``vehicle/<i>/ft`` and ``vehicle/<i>/arm/state`` at ``rates.agent_hz``; ``object/state`` (mocap)
 and ``plant/truth`` (for the recorder) at ``rates.supervisor_hz``, at the same instants. Joint torques come
@@ -100,10 +104,15 @@ class NodeSync:
     A node is *engaged* once it has answered any instant; :meth:`wait` returns when every engaged node of
     a role has answered instant ``t_ns`` (or later), or after the timeout, which disengages the late
     ones until they answer again (a dead node stalls the plant once, not every tick).
+
+    ``lag_ns`` per role: a wait at ``t_ns`` asks only for the answer to ``t_ns - lag_ns`` (the plant's
+    ``--node-lag``: a node's answer to one cue may arrive while the plant integrates the next period, and the
+    plant stops only for a node more than the lag behind).
     """
 
-    def __init__(self, timeout_s: float) -> None:
+    def __init__(self, timeout_s: float, lag_ns: dict[str, int] | None = None) -> None:
         self.timeout_s = timeout_s
+        self.lag_ns = dict(lag_ns or {})
         self._cond = threading.Condition()
         self._seen: dict[tuple[str, int], int] = {}
         self._engaged: set[tuple[str, int]] = set()
@@ -129,11 +138,13 @@ class NodeSync:
 
     def wait(self, role: str, t_ns: int, stop: threading.Event,
              republish: Callable[[list[int]], None] | None = None) -> list[str]:
-        """Wait for every engaged ``role`` node to answer ``t_ns``; the names of those that did not.
+        """Wait for every engaged ``role`` node to answer ``t_ns`` (less the role's lag); the names of those
+        that did not.
 
         Every :data:`REPUBLISH_S` without an answer, ``republish(indices)`` sends the cue again (a DROP
         topic may lose a message; the nodes answer a repeated cue with their last answer).
         """
+        t_ns -= self.lag_ns.get(role, 0)
         start = time.monotonic()
         end = start + self.timeout_s
         next_cue = start + REPUBLISH_S
@@ -195,14 +206,18 @@ class _Pubs:
 
 
 def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = None,
-         endpoint: str | None = None, node_lockstep: bool = True, node_timeout_s: float = 1.0) -> int:
+         endpoint: str | None = None, node_lockstep: bool = True, node_lag: int = 0,
+         node_timeout_s: float = 1.0) -> int:
     """Run the plant until SIGINT/SIGTERM (or ``duration_s`` of scenario time after the release).
 
     ``node_lockstep``: also wait, at each instant it publishes, for the supervisor's report and every
-    engaged agent's arm command of that instant (at most ``node_timeout_s`` of wall time each).
+    engaged agent's arm command (at most ``node_timeout_s`` of wall time each): of that instant with
+    ``node_lag`` 0, else of the instant ``node_lag`` of the node's periods before (see the module docstring).
     """
     if not speed > 0:
         raise ValueError("speed must be positive")
+    if node_lag < 0:
+        raise ValueError("node_lag must be >= 0")
     sc = scenario
     net = sc.network
     n = len(sc.vehicles)
@@ -211,7 +226,9 @@ def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = N
         try:
             with Bus(bus_config(sc, endpoint=endpoint)) as bus:
                 k = bus.keys
-                sync = NodeSync(node_timeout_s) if node_lockstep else None
+                lag = {"agent": node_lag * round(1e9 / sc.rates.agent_hz),
+                       "supervisor": node_lag * round(1e9 / sc.rates.supervisor_hz)}
+                sync = NodeSync(node_timeout_s, lag) if node_lockstep else None
                 pubs = _Pubs(
                     ft=[bus.publisher(k.ft(i), bm.FtSample) for i in range(n)],
                     arm=[bus.publisher(k.arm_state(i), bm.ArmState) for i in range(n)],
@@ -369,8 +386,9 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
         "stale_arm_command_steps": stale_torque,
         "arm_command_rejected": [h.rejected for h in pubs.arm_cmd],
         "node_lockstep": None if sync is None else {
-            "waits": sync.waits, "republished": sync.republished, "timeouts": sync.timeouts,
-            # cue published → every node's answer received (Zenoh both ways + the nodes' compute), µs
+            "waits": sync.waits, "republished": sync.republished, "timeouts": sync.timeouts, "lag_ns": sync.lag_ns,
+            # cue published → every node's answer received (Zenoh both ways + the nodes' compute), µs; with a lag,
+            # the plant's wait for the answers to the cue a lag before
             "round_trip_us": {role: {"p50": _pct(v, 50), "p99": _pct(v, 99)} for role, v in round_trip_us.items()},
         },
         "slip_events": ps.slip_events,

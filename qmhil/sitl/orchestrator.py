@@ -111,7 +111,7 @@ class RunOutcome:
 
 
 def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_dir: Path, speed: float,
-                   python: str = sys.executable, node_lockstep: bool = True,
+                   python: str = sys.executable, node_lockstep: bool = True, node_lag: int = 0,
                    duration_s: float | None = None, autopilot_backend: str = "pymavlink") -> list[Child]:
     """The processes of a SITL run, in start order."""
     base = [python, "-m", "qmhil.cli"]
@@ -124,7 +124,7 @@ def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_di
         Child("recorder", "recorder", base + ["record", scenario_path, *sets, "--out", str(out_dir / "run.mcap")]
               + ([] if duration_s is None else ["--duration", repr(float(duration_s))])),
         Child("plant", "plant", base + ["plant", scenario_path, *sets, "--speed", repr(speed)]
-              + ([] if node_lockstep else ["--no-node-lockstep"])),
+              + ([] if node_lockstep else ["--no-node-lockstep"]) + ([f"--node-lag={node_lag}"] if node_lag else [])),
     ]
     kids += [Child(f"px4-mock-{i}", "px4-mock",
                    [python, "-m", "qmhil.sitl.px4_sitl", scenario_path, "--instance", str(i), *sets])
@@ -139,7 +139,7 @@ def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_di
 def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Path | None = None,
          duration_s: float | None = None, speed: float = 1.0, quiet: bool = False,
          startup_timeout_s: float = 120.0, run_timeout_s: float | None = None, node_lockstep: bool = True,
-         autopilot_backend: str = "pymavlink") -> int:
+         node_lag: int = 0, autopilot_backend: str = "pymavlink") -> int:
     """Run ``scenario`` (loaded from ``scenario.source`` with ``set_args`` overrides) as processes."""
     sc = scenario
     if not sc.source:
@@ -154,7 +154,7 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
         stale.unlink(missing_ok=True)
     err = Console(stderr=True)
     kids = child_commands(sc, sc.source, list(set_args or []), out_dir, speed, node_lockstep=node_lockstep,
-                          duration_s=duration, autopilot_backend=autopilot_backend)
+                          node_lag=node_lag, duration_s=duration, autopilot_backend=autopilot_backend)
     timeout = run_timeout_s if run_timeout_s is not None else 60.0 + 30.0 * duration / speed
     wall0 = time.monotonic()
     with _interrupt_flag() as interrupted, ThreadPoolExecutor(1, thread_name_prefix="trim") as pool:
@@ -418,6 +418,8 @@ def _summary(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, sp
         "sitl": {
             "ended": outcome.ended, "reason": outcome.reason, "speed": speed, "requested_duration_s": duration,
             "node_lockstep": "--no-node-lockstep" not in next(c for c in kids if c.role == "plant").argv,
+            "node_lag": next((int(a.split("=", 1)[1]) for a in next(c for c in kids if c.role == "plant").argv
+                              if a.startswith("--node-lag=")), 0),
             "autopilot_backend": _flag_value(next(c for c in kids if c.role == "agent").argv, "--autopilot-backend"),
             "wall_s": round(wall_s, 3), "processes_started": sum(1 for c in kids if c.popen is not None),
             "pace": pace_verdict(speed, metrics.get("realtime_factor")),
