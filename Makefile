@@ -18,7 +18,7 @@ run: $(STAMP)
 	$(BIN)/qmhil run configs/transport.toml --out runs/transport
 
 sitl: $(STAMP)
-	$(BIN)/qmhil sitl configs/transport.toml --out runs/transport-sitl
+	$(BIN)/qmhil sitl configs/transport.toml --node-lag 1 --out runs/transport-sitl
 
 lint: $(STAMP)
 	$(BIN)/ruff check qmhil firmware_mocks tests
