@@ -207,7 +207,8 @@ def test_a_child_dying_early_fails_the_run_naming_it(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_stops_every_child_and_keeps_a_readable_recording(tmp_path: Path) -> None:
-    proc = start_sitl(tmp_path, 60.0, loopback_overrides())
+    """As ``make sitl`` runs it (``--node-lag 1``), interrupted."""
+    proc = start_sitl(tmp_path, 60.0, loopback_overrides(), "--node-lag", "1")
     try:
         assert wait_for(lambda: log_has(tmp_path, "plant", "releasing the team") or proc.poll() is not None)
         assert proc.poll() is None
@@ -218,6 +219,9 @@ def test_ctrl_c_stops_every_child_and_keeps_a_readable_recording(tmp_path: Path)
         s = summary["sitl"]
         assert s["ended"] == "interrupted" and s["recording"]["readable"]
         assert all(p["exit_code"] == 0 for p in s["processes"].values()), s["processes"]
+        assert s["node_lockstep"] and s["node_lag"] == 1
+        sync = s["processes"]["plant"]["stats"]["node_lockstep"]  # one agent period (200 Hz), one supervisor's
+        assert sync["lag_ns"] == {"agent": 5_000_000, "supervisor": 10_000_000} and sync["waits"] > 0
         assert not [n for n, p in child_pids(tmp_path).items() if running(p)], "children left running"
         rec = read_recording(tmp_path / "run.mcap")
         assert rec.messages > 0 and rec.truth
