@@ -10,7 +10,8 @@ supervisor, agents, autopilots, recorder, router): SIGINT, then SIGTERM, then SI
 period. The plant goes first, so the simulated world stops where the run ended: a plant still stepping
 while its nodes stop would fly the team on without them (unpowered arms, held setpoints) into the
 recording's tail. Then ``DIR/summary.json`` (the ``qmhil run`` fields computed from the recording, plus a
-``sitl`` section with every process's exit code and loop statistics) is written and printed.
+``sitl`` section with every process's exit code and loop statistics) is written, and printed without the
+per-process stats.
 
 Zenoh: the children run as *peers* (``network.zenoh_mode = "peer"``, listening on loopback): they find
 each other through the router and then exchange data on direct links, one hop instead of two through the
@@ -168,8 +169,10 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
     wall = time.monotonic() - wall0
     summary = _summary(sc, kids, out_dir, duration, speed, outcome, wall)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    if not quiet:
-        print(json.dumps(summary, indent=2))
+    if not quiet:  # every process's own stats stay in the file: ~500 lines of a terminal otherwise
+        shown = {**summary, "sitl": {k: v for k, v in summary["sitl"].items() if k != "processes"}}
+        print(json.dumps(shown, indent=2))
+        print(f"qmhil sitl: summary with every process's stats in {out_dir / 'summary.json'}, recording {mcap}")
     pace = summary["sitl"]["pace"]
     if outcome.ended == "completed" and not pace["kept"] and pace["achieved_speed"] is not None:
         print(f"qmhil sitl: the run went at {pace['achieved_speed']:.2f}× real time, not the requested {speed:g}× "
