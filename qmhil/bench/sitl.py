@@ -42,15 +42,16 @@ _BENCH_KEY = "qmhil_bench"  # outside qmhil/<team>/**: the recorder does not see
 
 
 def run(config: Path, duration_s: float = 3.0, speed: float = 1.0, out: Path | None = None,
-        pings: int = 500) -> dict[str, Any]:
-    """One SITL run and the reference measured during it; the numbers :func:`main` prints."""
+        pings: int = 500, node_lag: int = 0) -> dict[str, Any]:
+    """One SITL run (``--node-lag node_lag``) and the reference measured during it; the numbers :func:`main`
+    prints."""
     sc = load_scenario(config)
     n = len(sc.vehicles)
     out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="qmhil-bench-sitl-"))
     sets = loopback_sets(n)
     endpoint = sets[0].split("=", 1)[1]
     argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(config), "--out", str(out_dir), "--duration",
-            repr(duration_s), "--speed", repr(speed), "--quiet"]
+            repr(duration_s), "--speed", repr(speed), "--node-lag", str(int(node_lag)), "--quiet"]
     for s in sets:
         argv += ["--set", s]
     env = dict(os.environ)
@@ -77,6 +78,7 @@ def run(config: Path, duration_s: float = 3.0, speed: float = 1.0, out: Path | N
                            f"{err.decode(errors='replace').strip().splitlines()[-1:]}")
     s = json.loads(summary_path.read_text())
     return {"scenario": sc.name, "vehicles": n, "duration_s": s.get("duration_s"), "speed": speed,
+            "node_lag": s["sitl"].get("node_lag", 0),
             "realtime_factor": s.get("realtime_factor"), "latency_us": s.get("latency_us"),
             "zenoh_put_get_us": reference, "loops": s.get("loops"),
             "hil_round_trip_us": s["sitl"]["latency_us"].get("plant_autopilots_hil"), "out": str(out_dir),
@@ -125,10 +127,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed", type=float, default=1.0)
     ap.add_argument("--out", type=Path, help="run directory (default: a temporary one)")
     ap.add_argument("--pings", type=int, default=500, help="reference Zenoh puts (default 500)")
+    ap.add_argument("--node-lag", type=int, default=0, choices=range(0, 10), metavar="N",
+                    help="qmhil sitl's --node-lag (default 0: strict node lockstep)")
     ap.add_argument("--json", action="store_true", help="print the numbers as JSON")
     a = ap.parse_args(argv)
     try:
-        r = run(a.config, a.duration, a.speed, a.out, a.pings)
+        r = run(a.config, a.duration, a.speed, a.out, a.pings, a.node_lag)
     except (RuntimeError, OSError) as e:
         print(f"qmhil bench sitl: {e}", file=sys.stderr)
         return 1
@@ -146,7 +150,8 @@ def _print(r: dict[str, Any]) -> None:
     lat, ref = r["latency_us"] or {}, r["zenoh_put_get_us"]
     load = ", ".join(f"{x:.1f}" for x in r["loadavg"])
     t = Table(title=f"SITL latency, {r['scenario']} ({r['vehicles']} vehicles, {r['duration_s']} s at speed "
-                    f"{r['speed']:g}; real-time factor {r['realtime_factor']}; load average {load}), µs")
+                    f"{r['speed']:g}, node lag {r['node_lag']}; real-time factor {r['realtime_factor']}; "
+                    f"load average {load}), µs")
     for col in ("path", "p50", "p99", "n", "reference (same run)", "ref p50", "ref p99", "ref n"):
         t.add_column(col, justify="left" if col in ("path", "reference (same run)") else "right")
 

@@ -18,11 +18,12 @@ Node lockstep (default on): the plant also waits, at each instant it publishes, 
 allocation report and every engaged agent's arm command stamped with that instant, so the companion
 computers never fall behind the simulated world however loaded the machine is (PX4's lockstep, carried
 to the bus nodes); the order within an instant is the in-process runner's (supervisor, agents,
-autopilots, physics). Off: the nodes free-run against the paced clock. ``--node-lag N`` keeps the bound but
+autopilots, physics). Off: the nodes free-run against the paced clock. ``--node-lag N`` keeps a bound but
 lets it trail by N of each node's periods: at an instant the plant publishes the cues and waits only for the
 answers to the instant N periods before, so the round trips (two Zenoh hops each way and the nodes' compute)
-overlap the integration instead of adding to it; an answer then takes effect when it arrives, up to N periods
-late, as with free-running nodes, and a node further behind stops the world.
+overlap the integration instead of adding to it. An answer then takes effect when it arrives, up to N periods
+late, as with free-running nodes. A node further behind holds the world until it answers; it answers the
+newest cue, so the ticks in between are skipped (an agent counts them as late ticks).
 
 Zenoh: ``vehicle/<i>/ft`` and ``vehicle/<i>/arm/state`` at ``rates.agent_hz``; ``object/state`` (mocap)
 and ``plant/truth`` (for the recorder) at ``rates.supervisor_hz``, at the same instants. Joint torques come
@@ -107,7 +108,8 @@ class NodeSync:
 
     ``lag_ns`` per role: a wait at ``t_ns`` asks only for the answer to ``t_ns - lag_ns`` (the plant's
     ``--node-lag``: a node's answer to one cue may arrive while the plant integrates the next period, and the
-    plant stops only for a node more than the lag behind).
+    plant stops only for a node more than the lag behind; an answer to a later instant counts, so such a node
+    catches up by answering the newest cue).
     """
 
     def __init__(self, timeout_s: float, lag_ns: dict[str, int] | None = None) -> None:
