@@ -416,13 +416,13 @@ def _summary(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, sp
     for c in kids:
         processes[c.name] = {"pid": c.pid, "exit_code": c.exit_code, "signals": c.signals_sent,
                              "stats": c.stats()}  # fmt: skip
+    plant_argv = next(c for c in kids if c.role == "plant").argv
+    lag_arg = next((a for a in plant_argv if a.startswith("--node-lag=")), "--node-lag=0")
     return {
         "scenario": sc.name, "seed": sc.random_seed, **metrics,
         "sitl": {
             "ended": outcome.ended, "reason": outcome.reason, "speed": speed, "requested_duration_s": duration,
-            "node_lockstep": "--no-node-lockstep" not in next(c for c in kids if c.role == "plant").argv,
-            "node_lag": next((int(a.split("=", 1)[1]) for a in next(c for c in kids if c.role == "plant").argv
-                              if a.startswith("--node-lag=")), 0),
+            "node_lockstep": "--no-node-lockstep" not in plant_argv, "node_lag": int(lag_arg.partition("=")[2]),
             "autopilot_backend": _flag_value(next(c for c in kids if c.role == "agent").argv, "--autopilot-backend"),
             "wall_s": round(wall_s, 3), "processes_started": sum(1 for c in kids if c.popen is not None),
             "pace": pace_verdict(speed, metrics.get("realtime_factor")),
