@@ -387,8 +387,8 @@ def tick(x: Arr, yaw_d: float, q: Arr, v: Arr, M: Arr, h: Arr, g: Arr, com: Arr,
         e_p_dot[i] = v_e[i] - v_e_d[i]
     e_p_raw = e_p.copy()
     d_nom = s[S_D_NOM:S_D_NOM + 3]
+    Pu = unactuated_projector(B_th)
     if prm[P_CFU] != 0.0:
-        Pu = unactuated_projector(B_th)
         dd = np.empty(3)
         for i in range(3):
             dd[i] = d_int[i] - d_nom[i]
@@ -406,9 +406,20 @@ def tick(x: Arr, yaw_d: float, q: Arr, v: Arr, M: Arr, h: Arr, g: Arr, com: Arr,
     tau_L_d = np.empty(3)
     for i in range(3):
         lpf[i] = s[S_LPF + i] + c_lpf * (acc_hat[i] - s[S_LPF + i])
-        zeta[i] = prm[P_KS] * (d_nom[i] - d_int[i]) - prm[P_KD] * d_int_dot[i]
+    # the arm cannot take the fast part along its unactuated directions: there the quadrotor takes it all
+    lpf_u = np.empty(3)
+    for i in range(3):
+        lpf_u[i] = lpf[i] + (Pu[i, 0] * (acc_hat[0] - lpf[0]) + Pu[i, 1] * (acc_hat[1] - lpf[1])
+                             + Pu[i, 2] * (acc_hat[2] - lpf[2]))
+    z3 = np.empty(3)
+    for i in range(3):
+        z3[i] = prm[P_KS] * (d_nom[i] - d_int[i]) - prm[P_KD] * d_int_dot[i]
+    # ζ is the internal motion's share (m_L B r̈ → ζ): along the arm's unactuated directions no joint can take
+    # it, and the centroid's −ζ would only drag the base after the end-effector's swing
+    for i in range(3):
+        zeta[i] = z3[i] - (Pu[i, 0] * z3[0] + Pu[i, 1] * z3[1] + Pu[i, 2] * z3[2])
         fb[i] = -prm[P_BETA] * e_p_dot[i] - prm[P_KP] * e_p[i]
-        tau_L_d[i] = gL[i] + m_L * (lpf[i] + fb[i] - zeta[i]) - f_hat[i]
+        tau_L_d[i] = gL[i] + m_L * (lpf_u[i] + fb[i] - zeta[i]) - f_hat[i]
     # ---- attitude + thrust from τ_L^d
     yaw_cmd = yaw_d
     if prm[P_YAW_GAIN] > 0.0:
