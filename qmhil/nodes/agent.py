@@ -29,6 +29,7 @@ from qmhil.nodes.supervisor import VehicleCommand
 __all__ = ["AgentLogic", "AgentState", "AgentOutput"]
 
 Arr = NDArray[np.float64]
+_ZERO3 = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,10 @@ class AgentLogic:
 
     def step(self, st: AgentState, tm: Telemetry, ft_S: Arr, cmd: VehicleCommand) -> tuple[AgentState, AgentOutput]:
         c = self.controller
+        if cmd.mode == "idle":  # landed: level, motors idle, arm limp
+            return st, self._idle(st, cmd)
+        if cmd.mode == "free":  # off the object: no force, the end-effector tracks p_ref / v_ref
+            cmd = dataclasses.replace(cmd, f_e_d_W=_ZERO3, a_o_W=_ZERO3, n_W=_ZERO3, v_o_W=_ZERO3)
         x = c.input_vector(tm, cmd)
         if not (bool(np.isfinite(x).all()) and math.isfinite(cmd.yaw_d_rad)):
             return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
@@ -99,6 +104,14 @@ class AgentLogic:
             return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
         new = _new_agent_state(ctrl, est, base, out, st.rejected_inputs)
         return new, _new_agent_output(out.q_d_WB, out.thrust_norm, out.joint_torque_Nm, f_hat, f_lpf, out)
+
+    def _idle(self, st: AgentState, cmd: VehicleCommand) -> AgentOutput:
+        yaw = float(cmd.yaw_d_rad)
+        q = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+        torque = np.zeros(self.controller.n_arm)
+        last = st.last
+        ctrl = last if last is not None else None
+        return AgentOutput(q, 0.0, torque, np.zeros(3), np.zeros(3), ctrl)  # type: ignore[arg-type]
 
     def _hold(self, st: AgentState) -> AgentOutput:
         last = st.last

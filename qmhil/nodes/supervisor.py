@@ -27,6 +27,7 @@ from qmhil.behavior import (
     make_trajectory,
 )
 from qmhil.config import Scenario, TrajectoryConfig
+from qmhil.nodes.safety import GraspReading, SafetyState, descent_profile, safety_params, watch
 from qmhil.rotations import cross3, quat_to_rot
 
 __all__ = ["SupervisorLogic", "SupervisorState", "VehicleCommand", "ObjectEstimate", "build_trajectory"]
@@ -55,12 +56,16 @@ class VehicleCommand:
     n_W: Arr  # inward contact normal
     p_ref_W: Arr  # contact point at the object's reference pose
     v_ref_W: Arr
+    mode: str = "grasp"
+    """``grasp``: force control at the contact; ``free``: no contact, the end-effector tracks ``p_ref_W`` /
+    ``v_ref_W`` (backing off, landing); ``idle``: landed, motors idle."""
 
 
 @dataclass(frozen=True)
 class SupervisorState:
     behavior: AdaptiveState
     last_forces_O_W: Arr  # last feasible allocation (N×3), reused when a solve fails
+    safety: SafetyState = SafetyState()
 
 
 def build_trajectory(tc: TrajectoryConfig, p0: Arr):  # -> Trajectory
@@ -125,6 +130,7 @@ class SupervisorLogic:
         self.dt_s = 1.0 / sc.rates.supervisor_hz
         # yaw of each vehicle: facing the object along the horizontal inward normal
         self.yaw_d = np.array([np.arctan2(n[1], n[0]) for n in self.normal_O])
+        self.safety = safety_params(sc)
 
     def _make_allocator(self, n: int) -> PyramidAllocator | SocpAllocator:
         a, mu = self.sc.allocation, self.sc.object.mu
@@ -158,17 +164,31 @@ class SupervisorLogic:
                        friction_margin=full(sub.friction_margin))
 
     def init_state(self) -> SupervisorState:
-        return SupervisorState(self.behavior.init_state(), np.zeros((self.n, 3)))
+        return SupervisorState(self.behavior.init_state(), np.zeros((self.n, 3)), SafetyState.initial(self.n))
 
-    def reference(self, t_s: float) -> ObjectReference:
-        return self.trajectory(t_s)
+    def reference(self, t_s: float, safety: SafetyState | None = None) -> ObjectReference:
+        """The task's reference, or, once the safety watch has stopped the task, the hold or set-down one."""
+        ref = self.trajectory(t_s)
+        if safety is None or safety.mode == "track" or safety.hold_p_W is None:
+            return ref
+        p = np.array(safety.hold_p_W)
+        v, a = np.zeros(3), np.zeros(3)
+        if safety.mode != "hold":
+            t_sd = t_s - safety.t_mode_s if safety.mode == "set_down" else math.inf
+            z, vz, az = descent_profile(p[2], self.safety.rest_z_W_m, t_sd, self.safety.set_down_speed_m_s)
+            p[2], v[2], a[2] = z, vz, az
+        return ObjectReference(p, v, a, ref.q_W_O, np.zeros(3))
 
     def step(self, st: SupervisorState, t_s: float, obj: ObjectEstimate, f_ext_W: Arr | None = None,
-             active: Sequence[bool] | None = None
+             active: Sequence[bool] | None = None, readings: Sequence[GraspReading] | None = None
              ) -> tuple[SupervisorState, list[VehicleCommand], AllocationResult, ObjectReference, Arr]:
         """One tick. ``active`` (per vehicle, default all): agents still alive; the wrench is redistributed
-        over those (DESIGN §6), and ``AllocationResult.feasible`` False then says the rest cannot hold it."""
-        ref = self.trajectory(t_s)
+        over those (DESIGN §6), and ``AllocationResult.feasible`` False then says the rest cannot hold it.
+        ``readings`` (per vehicle): what the agents measure, for the grasp watch (:mod:`qmhil.nodes.safety`);
+        without them only liveliness (``active``) and the object's own tracking are watched."""
+        sf = st.safety if st.safety.lost else SafetyState.initial(self.n)
+        ref = self.reference(t_s, sf)
+        grasping = [not lost and (active is None or bool(active[i])) for i, lost in enumerate(sf.lost)]
         bstate, wrench = self.behavior.step(st.behavior, ref, obj, f_ext_W, self.dt_s)
         R_o = quat_to_rot(obj.q_W_O)
         R_d = quat_to_rot(ref.q_W_O)
@@ -176,13 +196,14 @@ class SupervisorLogic:
         r = self.grasp_O @ R_g.T  # contact offsets in the world
         pts = obj.p_W + r
         normals = self.normal_O @ R_g.T
-        res = self._allocate(wrench, pts, normals, obj.p_W, active)
+        res = self._allocate(wrench, pts, normals, obj.p_W, None if all(grasping) else grasping)
         if res.feasible:
             forces = res.forces_W
         else:
             forces = st.last_forces_O_W.copy()
-            if active is not None:
-                forces[[i for i, a in enumerate(active) if not a]] = 0.0
+            forces[[i for i, g in enumerate(grasping) if not g]] = 0.0
+        if sf.mode == "release":  # the object rests: the squeeze ramps out
+            forces = forces * max(0.0, 1.0 - (t_s - sf.t_mode_s) / self.safety.release_s)
         r_ref = self.grasp_O @ R_d.T
         # anchor of the agents' tangential impedance: the reference pose, but never more than
         # tangent_anchor_max_m from the measured object (an object blocked by the world must not be
@@ -196,7 +217,41 @@ class SupervisorLogic:
             p_anchor, v_anchor = ref.p_W, ref.v_W
         cmds = []
         for i in range(self.n):
+            if sf.lost[i]:
+                cmds.append(self._free_command(sf, i, t_s))
+                continue
             v_c = obj.v_W + cross3(obj.omega_W, r[i])
             cmds.append(VehicleCommand(-forces[i], pts[i], v_c, ref.a_W, float(self.yaw_d[i]), normals[i],
                                        p_anchor + r_ref[i], v_anchor + cross3(ref.omega_W, r_ref[i])))
-        return SupervisorState(bstate, forces), cmds, res, ref, wrench
+        dR = R_d.T @ R_o
+        turn = math.acos(max(-1.0, min(1.0, (float(np.trace(dR)) - 1.0) / 2.0)))
+        if readings is None:
+            readings = [GraspReading(None, None, True if active is None else bool(active[i])) for i in range(self.n)]
+        nsf = watch(sf, self.safety, t_s, readings, normals, pts, obj.p_W, ref.p_W, turn)
+        return SupervisorState(bstate, forces, nsf), cmds, res, ref, wrench
+
+    def _free_command(self, sf: SafetyState, i: int, t_s: float) -> VehicleCommand:
+        """Vehicle ``i`` off the object: back off along the outward normal, hold, descend, idle (see
+        :mod:`qmhil.nodes.safety`)."""
+        prm = self.safety
+        p0 = np.array(sf.p_lost_W[i])
+        n_in = np.array(sf.n_lost_W[i])
+        t0 = sf.t_lost_s[i] or 0.0
+        dt = t_s - t0
+        zero = np.zeros(3)
+        back = p0 - prm.backoff_m * n_in
+        z_land = prm.ground_z_W_m - prm.land_clearance_m
+        t_land = 1.875 * abs(z_land - back[2]) / prm.land_speed_m_s
+        if dt < prm.hold_s:  # back off (quintic over the hold time)
+            s = dt / prm.hold_s
+            w, wd = 10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / prm.hold_s
+            p, v = p0 + (back - p0) * w, (back - p0) * wd
+            mode = "free"
+        elif dt < 2 * prm.hold_s + t_land:
+            z, vz, _ = descent_profile(back[2], z_land, dt - 2 * prm.hold_s, prm.land_speed_m_s)
+            p, v = np.array([back[0], back[1], z]), np.array([0.0, 0.0, vz])
+            mode = "free"
+        else:
+            p, v = np.array([back[0], back[1], z_land]), zero
+            mode = "idle"
+        return VehicleCommand(zero, p, zero, zero, float(self.yaw_d[i]), zero, p, v, mode)

@@ -70,7 +70,13 @@ SPECS: dict[str, TopicSpec] = {
         "wrench": _NUMS | {"description": "desired object wrench"},
         "m_hat": NUM | {"description": "object mass estimate, kg"},
         "forces": vecs(3, "allocated contact force on the object per vehicle, N"),
+        "mode": {"type": "string", "description": "the team's safety mode: track, hold, set_down, release, landed"},
     })),
+    "supervisor/event": TopicSpec("qmhil.supervisor.Event", _stamped("qmhil.supervisor.Event", {
+        "t_s": NUM, "kind": {"type": "string", "description": "grasp_lost, slip, agent_lost, tracking, turned, mode"},
+        "vehicle": INT | {"description": "the vehicle concerned, −1 for the team"},
+        "detail": {"type": "string"},
+    }, "a fault the supervisor's grasp watch saw, or a change of the team's safety mode")),
     "object/reference": TopicSpec("qmhil.supervisor.ObjectReference", _stamped("qmhil.supervisor.ObjectReference", {
         "p_W": vec(3, "m"), "v_W": vec(3, "m/s"),
     })),
@@ -82,6 +88,10 @@ SPECS: dict[str, TopicSpec] = {
         "sigma": NUM, "omega_c": NUM, "joint_torque": _NUMS, "acc_lpf_W": vec(3), "feedback_W": vec(3),
         "zeta_W": _NUMS, "e_p_W": vec(3, "end-effector position error, m"),
     })),
+    "truth/event": TopicSpec("qmhil.truth.Event", _stamped("qmhil.truth.Event", {
+        "t_s": NUM, "kind": {"type": "string", "description": "diverged, crash, touchdown"},
+        "vehicle": INT | {"description": "the vehicle concerned, −1 for the world"}, "detail": {"type": "string"},
+    }, "a plant event (ground truth)")),
     "truth/object": TopicSpec("qmhil.truth.Object", _stamped("qmhil.truth.Object", {
         "p_W": vec(3, "m"), "v_W": vec(3, "m/s"), "q_WO": vec(4, "(w, x, y, z)"),
     }, "true object state at the supervisor tick")),
@@ -174,6 +184,7 @@ class RunTopics:
         """Link clock minus scenario time (the pre-roll), once the team is released; before: pre-roll."""
         self._mav_topics: dict[tuple[int, str, str], str] = {}
         self.mavlink_messages = 0
+        self._events_sent = 0
 
     def emit(self, topic: str, t_ns: int, payload: dict[str, Any]) -> None:
         """The one path out of the runner: the metrics and the recording see the same dict."""
@@ -183,13 +194,20 @@ class RunTopics:
             sink(topic, t_ns, payload)
 
     def supervisor(self, t_ns: int, ps: Any, ref: Any, alloc: Any, wrench: Any, solve_us: float,
-                   m_hat: float) -> None:
+                   m_hat: float, safety: Any = None) -> None:
         o = ps.object
         self.emit("truth/object", t_ns, {"p_W": o.p_W.tolist(), "v_W": o.v_W.tolist(), "q_WO": o.q_WO.tolist()})
         self.emit("supervisor/allocation", t_ns, {
             "feasible": bool(alloc.feasible), "residual": float(alloc.residual), "solve_us": float(solve_us),
             "wrench": wrench.tolist(), "m_hat": float(m_hat), "forces": alloc.forces_W.tolist(),
+            "mode": "track" if safety is None else str(safety.mode),
         })
+        if safety is not None:
+            for ev in safety.events[self._events_sent:]:
+                self.emit("supervisor/event", t_ns, {"t_s": float(ev.t_s), "kind": ev.kind,
+                                                     "vehicle": -1 if ev.vehicle is None else int(ev.vehicle),
+                                                     "detail": ev.detail})
+            self._events_sent = len(safety.events)
         self.emit("object/reference", t_ns, {"p_W": ref.p_W.tolist(), "v_W": ref.v_W.tolist()})
 
     def contacts(self, t_ns: int, ps: Any) -> None:

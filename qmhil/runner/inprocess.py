@@ -58,6 +58,7 @@ from qmhil.link.codec import MavCodec, mavlink
 from qmhil.link.mavlink_link import AgentLink, LinkState
 from qmhil.link.pipe import LoopbackLink
 from qmhil.nodes.agent import AgentLogic, AgentOutput, AgentState
+from qmhil.nodes.safety import GraspReading
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic, VehicleCommand
 from qmhil.plant import Plant, PlantState, VehicleSensors, state_is_sane
 from qmhil.procs.common import ParamReadback
@@ -212,10 +213,12 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
             sensors, mocap = plant.sense(ps, rng)
         if due_sup:
             obj = ObjectEstimate(t_ns, mocap.p_W, mocap.v_W, mocap.q_WO, mocap.omega_W)
+            readings = [GraspReading(o.f_hat_W, c.f_e_d_W if c.mode == "grasp" else None) if o is not None
+                        else GraspReading(None, None) for o, c in zip(outs, commands, strict=True)]
             t0 = time.perf_counter_ns()
-            sup_state, commands, alloc, ref, wrench = sup.step(sup_state, t_ns * 1e-9, obj)
+            sup_state, commands, alloc, ref, wrench = sup.step(sup_state, t_ns * 1e-9, obj, readings=readings)
             solve_us = (time.perf_counter_ns() - t0) * 1e-3
-            topics.supervisor(t_ns, ps, ref, alloc, wrench, solve_us, sup_state.behavior.m_hat)
+            topics.supervisor(t_ns, ps, ref, alloc, wrench, solve_us, sup_state.behavior.m_hat, sup_state.safety)
         if due_ag:
             topics.contacts(t_ns, ps)
             for i, w in enumerate(wires):
@@ -242,6 +245,8 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
         if due_ap:
             if not state_is_sane(ps):  # the closed loop blew up: stop here, keep what was recorded
                 diverged_at = t_ns * 1e-9
+                topics.emit("truth/event", t_ns, {"t_s": diverged_at, "kind": "diverged", "vehicle": -1,
+                                                  "detail": "non-finite or unbounded plant state"})
                 break
             for i, w in enumerate(wires):
                 motor[i] = w.hil_step(t_link, sensors[i])

@@ -43,7 +43,11 @@ __all__ = [
 SETTLE_S = 1.0  # force errors are "settled" this long after the start and after each new contact
 
 TOPICS = ("truth/tick", "truth/object", "truth/contacts", "object/reference", "supervisor/allocation",
-          "vehicle/*/status", "run/end")
+          "supervisor/event", "truth/event", "vehicle/*/status", "run/end")
+
+DROP_SPEED_M_S = 0.6
+"""An object moving down faster than this (twice the set-down's bound) is falling: the outcome is ``dropped``."""
+OUTCOMES = ("completed", "set_down", "dropped", "crashed", "refused")
 
 
 class MetricsAccumulator:
@@ -69,11 +73,15 @@ class MetricsAccumulator:
         self._engaged: list[bool] = []
         self._env = False
         self._p_obj: tuple[int, np.ndarray] | None = None
+        self.events: list[dict[str, Any]] = []
+        self.modes_seen: set[str] = set()
+        self.max_fall_speed = 0.0
+        self.crashed = False
         self._f_true: tuple[int, np.ndarray] | None = None
         self._handlers: dict[str, Callable[[int, Mapping[str, Any]], None]] = {
             "truth/tick": self._on_tick, "truth/contacts": self._on_contacts, "truth/object": self._on_object,
             "object/reference": self._on_reference, "supervisor/allocation": self._on_allocation,
-            "run/end": self._on_end,
+            "run/end": self._on_end, "supervisor/event": self._on_event, "truth/event": self._on_truth_event,
         }
         self.ensure_vehicles(n_vehicles)
 
@@ -112,8 +120,22 @@ class MetricsAccumulator:
             **solve_time_fields(_np(self.solve_us)),
             "new_contacts_s": [round(x, 6) for x in self.new_contact_t],
             "final_mass_estimate_kg": self.m_hat[-1] if self.m_hat else None,
+            "outcome": self.outcome(),
+            "max_object_fall_speed_m_s": round(self.max_fall_speed, 4),
+            "events": list(self.events),
         }
         return {k: finite_or_none(v) for k, v in out.items()}
+
+    def outcome(self) -> str:
+        """``crashed`` (a diverged plant or a crash), ``dropped`` (the object fell), ``set_down`` (the safety
+        watch stopped the task and the object came down under control), else ``completed``."""
+        if self.crashed:
+            return "crashed"
+        if self.max_fall_speed > DROP_SPEED_M_S:
+            return "dropped"
+        if self.modes_seen - {"track"}:
+            return "set_down"
+        return "completed"
 
     # ------------------------------------------------------------------------------------- per topic
     def ensure_vehicles(self, n: int) -> None:
@@ -164,6 +186,19 @@ class MetricsAccumulator:
 
     def _on_object(self, t_ns: int, p: Mapping[str, Any]) -> None:
         self._p_obj = (t_ns, _arr(p["p_W"]))
+        vz = p.get("v_W", (0.0, 0.0, 0.0))[2]
+        if vz is not None and vz > self.max_fall_speed and math.isfinite(vz):
+            self.max_fall_speed = float(vz)
+
+    def _on_event(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        v = p.get("vehicle", -1)
+        self.events.append({"t_s": round(float(p["t_s"]), 6), "kind": str(p["kind"]),
+                            "vehicle": None if v is None or v < 0 else int(v), "detail": str(p.get("detail", ""))})
+
+    def _on_truth_event(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        self._on_event(t_ns, p)
+        if p.get("kind") in ("diverged", "crash"):
+            self.crashed = True
 
     def _on_reference(self, t_ns: int, p: Mapping[str, Any]) -> None:
         if self._p_obj is not None:
@@ -171,6 +206,9 @@ class MetricsAccumulator:
             self.pos_err.append(vec_norm(self._p_obj[1] - _arr(p["p_W"])))
 
     def _on_allocation(self, t_ns: int, p: Mapping[str, Any]) -> None:
+        mode = p.get("mode")
+        if mode is not None:
+            self.modes_seen.add(str(mode))
         self.solve_us.append(_num(p.get("solve_us")))
         if not p["feasible"]:
             self.infeasible += 1
