@@ -344,7 +344,9 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
     return scenario_from_dict(raw, source=str(p))
 
 
-def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenario:
+def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>", *, derive_gains: bool = True) -> Scenario:
+    """Build and validate a scenario; unless ``derive_gains`` is false, every gain the dict does not set is
+    derived from the physics (:func:`qmhil.control.derived.derive`)."""
     raw = dict(raw)
     defaults = raw.pop("vehicle_defaults", {})
     vehicles_raw = raw.pop("vehicles", [])
@@ -375,7 +377,24 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenar
     for i, f in enumerate(sc.faults):
         if f.t_s > sc.duration_s:
             raise ConfigError(f"{source}: faults[{i}].t_s: expected ≤ duration_s ({sc.duration_s})")
-    return dataclasses.replace(sc, source=source)
+    sc = dataclasses.replace(sc, source=source)
+    if derive_gains:
+        from qmhil.control.derived import derive  # the gains follow from the physics (docs/control.md)
+
+        sc = derive(sc, _dotted_keys(raw))
+    return sc
+
+
+def _dotted_keys(raw: Mapping[str, Any], prefix: str = "") -> set[str]:
+    """Every leaf key of ``raw`` as a dotted path (tables of tables only; arrays are leaves)."""
+    out: set[str] = set()
+    for k, v in raw.items():
+        path = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out |= _dotted_keys(v, path + ".")
+        else:
+            out.add(path)
+    return out
 
 
 def scenario_to_dict(sc: Scenario) -> dict[str, Any]:

@@ -64,7 +64,7 @@ class SafetyParams:
     slip_ratio: float = 1.0
     slip_after_s: float = 0.1
     track_error_m: float = 0.15
-    turn_error_rad: float = math.radians(25.0)
+    turn_error_rad: float = math.radians(45.0)
     hold_s: float = 0.5
     set_down_speed_m_s: float = 0.25
     release_s: float = 1.0
