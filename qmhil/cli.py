@@ -115,7 +115,38 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("rest", nargs=argparse.REMAINDER)
     _add_log_commands(sub)
     _add_process_commands(sub)
+    _add_sweep_command(sub)
     return p
+
+
+# ---------------------------------------------------------------------------------------------- sweep
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _add_sweep_command(sub: Any) -> None:
+    """``qmhil sweep GRID.toml``: an envelope sweep (qmhil/sweep, docs/envelope.md)."""
+    sw = sub.add_parser("sweep", help="fly a grid of scenario variants (resumable) → results.csv, heat maps, report")
+    sw.add_argument("grid", help="grid TOML file (configs/envelope.toml)")
+    sw.add_argument("--workers", type=_positive_int, help="local worker processes (default: os.cpu_count())")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask distributed scheduler instead "
+                    "(e.g. tcp://10.0.0.5:8786; needs the 'sweep' extra)")
+    sw.add_argument("--out", help="output directory (default runs/sweep/<grid name>)")
+    sw.add_argument("--rerun-errors", action="store_true", help="fly again the cases recorded as errors")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _sweep_main(args: argparse.Namespace) -> int:
+    from qmhil.sweep.main import sweep_main
+
+    return sweep_main(args.grid, workers=args.workers, scheduler=args.scheduler, out=args.out,
+                      rerun_errors=args.rerun_errors, quiet=args.quiet)
 
 
 # ---------------------------------------------------------------------------------------------- processes
@@ -266,6 +297,8 @@ def main(argv: list[str] | None = None) -> int:
             return int(bench.main(args.rest) or 0)
         if args.command in _PROCESS_COMMANDS:
             return _dispatch_process(args)
+        if args.command == "sweep":
+            return _sweep_main(args)
     except ConfigError as e:
         print(f"qmhil: config error: {e}", file=sys.stderr)
         return 2
