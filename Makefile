@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv run sitl test lint bench figures clean
+.PHONY: venv run sitl test lint bench figures envelope clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -38,6 +38,13 @@ figures: $(STAMP)
 	$(BIN)/qmhil log plot runs/paper_fig4/run.mcap --out docs/figures/paper_fig4
 	$(BIN)/qmhil run configs/paper_fig5.toml --out runs/paper_fig5 --quiet
 	$(BIN)/qmhil log plot runs/paper_fig5/run.mcap --out docs/figures/paper_fig5
+
+# The payload envelope (configs/envelope.toml, 210 cases; resumable: a rerun flies only unfinished cases)
+# → runs/envelope/, then its table, report and heat maps → docs/envelope/
+envelope: $(STAMP)
+	$(BIN)/qmhil sweep configs/envelope.toml --out runs/envelope
+	mkdir -p docs/envelope
+	cp runs/envelope/results.csv runs/envelope/report.md runs/envelope/heatmap_*.png docs/envelope/
 
 clean:
 	rm -rf runs .pytest_cache .mypy_cache .ruff_cache

@@ -33,8 +33,9 @@ Designs (:func:`design_points`), all deterministic for a given file:
 * ``random``: ``points`` distinct points drawn uniformly without replacement from the product of the
   non-crossed axes (excluded points skipped), then crossed;
 * ``lhs``: a Latin hypercube on the levels: each non-crossed axis' levels appear equally often (±1) over the
-  ``points``, paired at random; duplicates and excluded points are replaced by random distinct points (so the
-  balance is then approximate); then crossed;
+  ``points``, paired at random. A point an ``exclude`` rule drops gets the rule's *first* axis re-drawn among
+  the levels that make it valid (``{ shape = "box", n_vehicles = [5, 6] }``: such a box becomes a sphere,
+  the team sizes keep their balance); a duplicate is replaced by a random distinct point; then crossed;
 * ``slices``: the base point, every one-axis slice through it, and the full 2-D grid of every heat-map pair
   (other axes at the base point); then crossed.
 
@@ -270,15 +271,34 @@ def _lhs_points(free: Sequence[tuple[str, tuple[Any, ...]]], d: Design, rng: np.
         order = rng.permutation(len(lv))
         col = np.tile(order, -(-n // len(lv)))[:n]
         cols.append(rng.permutation(col))
+    levels = dict(free)
     pts: list[dict[str, Any]] = []
     keys: set[str] = set()
     for j in range(n):
-        pt = {a: lv[int(cols[k][j])] for k, (a, lv) in enumerate(free)}
+        pt = _repair({a: lv[int(cols[k][j])] for k, (a, lv) in enumerate(free)}, levels, d, rng)
+        if pt is None:
+            continue
         key = _key(pt)
-        if key not in keys and not _excluded_partial(pt, d.exclude):
+        if key not in keys:
             keys.add(key)
             pts.append(pt)
     return _random_points(free, d, rng, n, pts)
+
+
+def _repair(pt: dict[str, Any], levels: Mapping[str, tuple[Any, ...]], d: Design,
+            rng: np.random.Generator) -> dict[str, Any] | None:
+    """An excluded point with the first axis of the rule it breaks re-drawn among the levels that make it
+    valid (the other axes keep their Latin-hypercube levels); None if no level does."""
+    for _ in range(len(d.exclude) + 1):
+        broken = [r for r in d.exclude if all(k in pt for k, _ in r) and _excluded(pt, [r])]
+        if not broken:
+            return pt
+        axis = broken[0][0][0]
+        ok = [v for v in levels[axis] if not _excluded_partial({**pt, axis: v}, d.exclude)]
+        if not ok:
+            return None
+        pt = {**pt, axis: ok[int(rng.integers(len(ok)))]}
+    return None
 
 
 def _slice_points(free: Sequence[tuple[str, tuple[Any, ...]]], grid: Grid) -> list[dict[str, Any]]:

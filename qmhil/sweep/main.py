@@ -115,7 +115,7 @@ def run_sweep(grid: Grid, out_dir: Path | None = None, *, workers: int | None = 
         cells = heatmap_cells(rows, a, b, grid.levels(a), grid.levels(b))
         pngs.append(plot_heatmap(cells, out / heatmap_filename(a, b), title=f"{grid.name}: {a} × {b}"))
     meta = ReportMeta(
-        grid_name=grid.name, grid_path=str(grid.path), base_path=str(grid.base_path), design=describe_design(grid),
+        grid_name=grid.name, grid_path=_rel(grid.path), base_path=_rel(grid.base_path), design=describe_design(grid),
         duration_cap_s=grid.duration_cap_s,
         executor=f"Dask distributed at {scheduler}" if scheduler else "local process pool",
         workers=n_workers, wall_s=wall, cases_run=len(todo), cases_skipped=n_skipped,
@@ -148,6 +148,14 @@ def sweep_main(grid_path: str, *, workers: int | None = None, scheduler: str | N
     print(f"sweep {grid.name}: {res.n_cases} cases ({res.n_run} run, {res.n_skipped} already finished) in "
           f"{res.wall_s:.1f} s on {res.workers} worker(s): {cats} → {res.out_dir / 'report.md'}")
     return 0
+
+
+def _rel(p: Path) -> str:
+    """``p`` relative to the working directory when it is below it (the report is copied into docs/)."""
+    try:
+        return str(Path(p).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
 
 
 class _Progress:

@@ -7,8 +7,11 @@ from pathlib import Path
 import pytest
 
 from qmhil.config import ConfigError, load_scenario
+from qmhil.sweep.grid import is_grid_file
 
-CONFIGS = sorted(Path(__file__).resolve().parents[2].joinpath("configs").glob("*.toml"))
+# scenario files only: the sweep grids (a top-level [sweep] table) are tested in tests/sweep
+CONFIGS = sorted(p for p in Path(__file__).resolve().parents[2].joinpath("configs").glob("*.toml")
+                 if not is_grid_file(p))
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
