@@ -181,8 +181,8 @@ def heatmap_filename(a: str, b: str) -> str:
 def plot_heatmap(cells: HeatmapCells, path: Path, title: str = "") -> Path:
     """PNG of the held fraction per cell (red 0 → green 1, grey: no case), each cell annotated
     ``held/refused/lost`` (and ``+Ne`` errors)."""
+    from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.colors import ListedColormap
     from matplotlib.figure import Figure
 
     frac = cells.held_fraction()
@@ -190,10 +190,7 @@ def plot_heatmap(cells: HeatmapCells, path: Path, title: str = "") -> Path:
     fig = Figure(figsize=(1.1 * lb + 2.6, 0.6 * la + 1.8))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    from matplotlib import colormaps
-
-    cmap = ListedColormap(colormaps["RdYlGn"](np.linspace(0, 1, 256)))
-    cmap.set_bad("#d9d9d9")
+    cmap = colormaps["RdYlGn"].with_extremes(bad="#d9d9d9")  # grey: a cell without a case
     im = ax.imshow(np.ma.masked_invalid(frac), cmap=cmap, vmin=0.0, vmax=1.0, aspect="auto", origin="lower")
     for i in range(la):
         for j in range(lb):
