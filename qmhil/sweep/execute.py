@@ -24,6 +24,7 @@ import math
 import multiprocessing
 import os
 import platform
+import signal
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
@@ -173,11 +174,12 @@ def run_local(tasks: Sequence[CaseTask], workers: int, on_done: OnDone,
         if on_start is not None:
             on_start()
         return workers
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
+    broken = False
+    try:
         futs: dict[Future[dict[str, Any]], CaseTask] = {pool.submit(run_case, t): t for t in tasks}
         if on_start is not None:
             on_start()
-        broken = False
         for fut in as_completed(futs):
             task = futs[fut]
             try:
@@ -189,6 +191,13 @@ def run_local(tasks: Sequence[CaseTask], workers: int, on_done: OnDone,
                 rec = error_record(task, "run", e)
             left.discard(task.case_id)
             on_done(rec)
+    except BaseException:  # Ctrl-C (the workers ignore it): drop the queued cases, stop the running ones
+        procs: dict[int, Any] = dict(getattr(pool, "_processes", None) or {})  # no public handle before 3.14
+        pool.shutdown(wait=False, cancel_futures=True)  # (forgets its processes)
+        for proc in procs.values():
+            proc.terminate()
+        raise
+    pool.shutdown(wait=True)
     if broken and left:
         raise SweepInterrupted(f"a worker process died: {len(left)} case(s) left unfinished (rerun to resume)")
     return workers
@@ -227,6 +236,12 @@ def run_dask(tasks: Sequence[CaseTask], address: str, on_done: OnDone,
 
 
 # ---------------------------------------------------------------------------------------------- helpers
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops them (a worker would report it as the case's result
+    and take the next case)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _record(task: CaseTask) -> dict[str, Any]:
     return {"case_id": task.case_id, "fingerprint": task.fingerprint, "axes": task.axes, "check": "n/a",
             "binding": "", "check_sentence": "", "outcome": None, "summary": None, "diverged_at_s": None,
