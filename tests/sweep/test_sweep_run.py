@@ -222,3 +222,16 @@ def test_sweep_on_a_dask_local_cluster(tiny, tmp_path):
     assert {r["outcome"] for r in recs.values()} <= {"completed", "set_down", "dropped", "crashed"}
     assert len({r["pid"] for r in recs.values()}) == 2  # both workers flew cases
     assert "Dask distributed at" in (tmp_path / "dask" / "report.md").read_text()
+
+
+def test_parquet_beside_the_csv_when_pyarrow_imports(tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet")
+    from qmhil.sweep.results import columns, write_table
+
+    rows = [{"case_id": "c1", "mu": 0.5, "outcome": "completed", "slip_events": 0},
+            {"case_id": "c2", "mu": 0.8, "outcome": "refused", "slip_events": None}]
+    paths = write_table(rows, columns(["mu"]), tmp_path)
+    assert [p.name for p in paths] == ["results.csv", "results.parquet"]
+    table = pq.read_table(tmp_path / "results.parquet")
+    assert table.column_names == columns(["mu"]) and table.num_rows == 2
+    assert table.column("mu").to_pylist() == [0.5, 0.8]
