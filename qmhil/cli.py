@@ -49,8 +49,9 @@ def _git_revision() -> str:
 
 
 def run_main(scenario: str, out: str | None = None, duration_s: float | None = None, seed: int | None = None,
-             overrides: dict[str, Any] | None = None, quiet: bool = False) -> int:
-    """``qmhil run``: the whole team in one process on a simulated clock."""
+             overrides: dict[str, Any] | None = None, quiet: bool = False, force: bool = False) -> int:
+    """``qmhil run``: the whole team in one process on a simulated clock, after ``qmhil check`` accepts it
+    (refused: summary.json with outcome "refused", exit 3; ``force`` flies anyway)."""
     import numpy as np
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -65,6 +66,11 @@ def run_main(scenario: str, out: str | None = None, duration_s: float | None = N
     sc = load_scenario(scenario, ov)
     out_dir = Path(out or f"runs/{sc.name}")
     out_dir.mkdir(parents=True, exist_ok=True)
+    from qmhil.check.cli import EXIT_REFUSED, preflight, refused_summary
+
+    if not (report := preflight(sc, force)).accepted and not force:
+        refused_summary(sc, report, out_dir)
+        return EXIT_REFUSED
     err = Console(stderr=True)
     total = sc.duration_s if duration_s is None else duration_s
     meta = {
@@ -110,12 +116,23 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario field, e.g. --set behavior.adapt=false")
     r.add_argument("--quiet", action="store_true", help="no progress display, no summary print")
+    r.add_argument("--force", action="store_true", help="fly even when `qmhil check` refuses the scenario")
+    _add_check_command(sub)
     b = sub.add_parser("bench", help="benchmarks (medians and p99s against their references)")
     b.add_argument("what", choices=["allocation", "run", "log", "sitl"])
     b.add_argument("rest", nargs=argparse.REMAINDER)
     _add_log_commands(sub)
     _add_process_commands(sub)
     return p
+
+
+def _add_check_command(sub: Any) -> None:
+    """``qmhil check SCENARIO``: the pre-flight limits (thrust, torques, friction, stability) as a table."""
+    c = sub.add_parser("check", help="refuse before flight a scenario the team cannot hold (exit 0 / 3)")
+    c.add_argument("scenario", help="scenario TOML file (configs/*.toml)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario field, e.g. --set object.mass_kg=0.6")
+    c.add_argument("--json", action="store_true", help="print the report as JSON instead of a table")
 
 
 # ---------------------------------------------------------------------------------------------- processes
@@ -168,6 +185,7 @@ def _add_process_commands(sub: Any) -> None:
                     help="node lockstep with N periods of lag (passed to the plant; default 0)")
     st.add_argument("--autopilot-backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
                     help=backend_help + "; passed to every agent")
+    st.add_argument("--force", action="store_true", help="fly even when `qmhil check` refuses the scenario")
 
 
 def _dispatch_process(args: argparse.Namespace) -> int:
@@ -194,7 +212,12 @@ def _dispatch_process(args: argparse.Namespace) -> int:
 
         return recorder.main(sc, args.out, endpoint=args.connect, duration_s=args.duration)
     if args.command == "sitl":
+        from qmhil.check.cli import EXIT_REFUSED, preflight, refused_summary
         from qmhil.sitl import orchestrator
+
+        if not (report := preflight(sc, args.force)).accepted and not args.force:
+            refused_summary(sc, report, Path(args.out or f"runs/{sc.name}-sitl"))
+            return EXIT_REFUSED
 
         return orchestrator.main(sc, set_args=args.set, out=args.out, duration_s=args.duration, speed=args.speed,
                                  quiet=args.quiet, node_lockstep=not args.no_node_lockstep, node_lag=args.node_lag,
@@ -258,7 +281,12 @@ def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
     try:
         if args.command == "run":
-            return run_main(args.scenario, args.out, args.duration, args.seed, _parse_set(args.set), args.quiet)
+            return run_main(args.scenario, args.out, args.duration, args.seed, _parse_set(args.set), args.quiet,
+                            args.force)
+        if args.command == "check":
+            from qmhil.check.cli import check_main
+
+            return check_main(args.scenario, _parse_set(args.set), args.json)
         if args.command == "log":
             return _log_main(args)
         if args.command == "bench":
