@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from qmhil.check.core import ROTOR_RESERVE, THRUST_RESERVE, CheckContext, max_threshold
+from qmhil.check.core import ROTOR_RESERVE, THRUST_RESERVE, CheckContext, contact_forces, max_threshold
 from qmhil.check.report import CheckRow
 from qmhil.check.samples import G_W
-from qmhil.check.vehicle import vehicle_loads
+from qmhil.check.vehicle import VehicleLoads, VehicleStatics, vehicle_loads
 
 __all__ = ["advise"]
 
@@ -71,30 +71,37 @@ def _thrust(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
     i = _vehicle_index(ctx, w.vehicle)
     st = ctx.statics[i]
     k = _sample_index(ctx, w.t_s)
-    A = st.mass_kg * (ctx.samples.a_W - G_W)  # the vehicle's own part, (K, 3)
-    B = ctx.forces_W[:, :, :]  # the object's part per vehicle, (K, N, 3)
-    self_N = float(np.linalg.norm(A[k]))
+    self_N = float(np.linalg.norm(st.mass_kg * (ctx.samples.a_W[k] - G_W)))
     m = float(np.max(ctx.samples.mass_kg))
     if self_N >= w.available:
         return (f"{w.vehicle} needs {self_N:.1f} N of thrust for itself at t = {w.t_s:.2f} s, more than the "
-                f"{w.available:.1f} N it may use of its {st.thrust_max_N:.0f} N with a {THRUST_RESERVE:.0%} reserve: "
-                "stronger rotors or a lighter vehicle", {"self_N": self_N})
-    s = min(_scale_for_norm(ctx.statics[j].mass_kg * (ctx.samples.a_W - G_W), B[:, j],
+                f"{w.available:.1f} N it may use of its {st.thrust_max_N:.0f} N with a {THRUST_RESERVE * 100:.0f} % "
+                "reserve: stronger rotors or a lighter vehicle", {"self_N": self_N})
+    s = min(_scale_for_norm(ctx.statics[j].mass_kg * (ctx.samples.a_W - G_W), ctx.forces_W[:, j],
                             (1.0 - THRUST_RESERVE) * ctx.statics[j].thrust_max_N) for j in range(len(ctx.statics)))
-    facts = {"self_N": self_N, "load_scale": s, "mass_max_kg": s * m,
-             "vehicles_needed": _vehicles_needed(len(ctx.statics), s)}
-    return (f"the {m:g} kg object needs {w.required:.1f} N of thrust from {w.vehicle} at t = {w.t_s:.2f} s with a "
-            f"{THRUST_RESERVE:.0%} reserve, each vehicle has {st.thrust_max_N:.0f} N, may use {w.available:.1f} N and "
-            f"needs {self_N:.1f} N for itself: add vehicles (≈ {facts['vehicles_needed']} in all) or lighten the "
-            f"payload to ≤ {s * m:.2f} kg{_of(ctx)}", facts)
+    n_need = _vehicles_needed(len(ctx.statics), s)
+    facts: dict[str, Any] = {"self_N": self_N, "load_scale": s, "mass_max_kg": s * m, "vehicles_needed": n_need}
+    parts = [f"add vehicles (≈ {n_need} in all)", f"lighten the payload to ≤ {s * m:.2f} kg{_of(ctx)}"]
+    speed = _speed_that_passes(ctx, lambda k, lam: _loads_ok(
+        ctx, k, lam, lambda st, ld: float(ld.thrust_N[0]) <= (1.0 - THRUST_RESERVE) * st.thrust_max_N))
+    if speed is not None:
+        parts.append(f"lower the carry speed to ≤ {speed:.2f} m/s")
+        facts["speed_max_m_s"] = speed
+    return (f"{w.vehicle} needs {w.required:.1f} N of thrust at t = {w.t_s:.2f} s for its share of the {m:.3g} kg "
+            f"object and itself ({self_N:.1f} N), but may use {w.available:.1f} N of its {st.thrust_max_N:.0f} N "
+            f"with a {THRUST_RESERVE * 100:.0f} % reserve: {_either(parts)}", facts)
 
 
 def _rotor(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
     w = row.worst
     st = ctx.statics[_vehicle_index(ctx, w.vehicle)]
-    return (f"{w.vehicle}'s most loaded rotor needs {w.required:.1f} N at t = {w.t_s:.2f} s to hold the trim "
-            f"moment of its arm and grasp, above the {w.available:.1f} N it may give ({ROTOR_RESERVE:.0%} below its "
-            f"{st.rotor_max_N:g} N): a lighter arm or payload, or rotors further out (rotors.arm_length_m)", {})
+    tail = "a lighter arm or payload, or rotors further out (rotors.arm_length_m)"
+    speed = _speed_that_passes(ctx, lambda k, lam: _loads_ok(
+        ctx, k, lam, lambda st, ld: float(ld.rotor_N[0].max()) <= (1.0 - ROTOR_RESERVE) * st.rotor_max_N))
+    if speed is not None:
+        tail += f", or a carry speed ≤ {speed:.2f} m/s"
+    return (f"{w.vehicle}'s most loaded rotor needs {w.required:.1f} N at t = {w.t_s:.2f} s to hold the thrust and "
+            f"the trim moment of its arm and grasp, above its {st.rotor_max_N:g} N: {tail}", {"speed_max_m_s": speed})
 
 
 def _pull(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
@@ -106,15 +113,8 @@ def _pull(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
 
 def _tilt(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
     w = row.worst
-
-    def ok(k: int, lam: float) -> bool:
-        f = _forces_at(ctx, k, lam)
-        if f is None:
-            return False
-        return all(float(vehicle_loads(st, lam * ctx.samples.a_W[k:k + 1], f[None, i]).tilt_rad[0])
-                   <= st.max_tilt_rad for i, st in enumerate(ctx.statics))
-
-    speed = _speed_that_passes(ctx, ok)
+    speed = _speed_that_passes(ctx, lambda k, lam: _loads_ok(
+        ctx, k, lam, lambda st, ld: float(ld.tilt_rad[0]) <= st.max_tilt_rad))
     tail = (f": lower the carry speed to ≤ {speed:.2f} m/s (the reference peaks at "
             f"{ctx.samples.speed_max_m_s:.2f} m/s)" if speed is not None else
             ": it tilts this far at rest, the grasp's lateral forces exceed what the thrust can lean against")
@@ -170,8 +170,8 @@ def _friction_mu(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]
     if speed is not None:
         parts.append(f"a carry speed ≤ {speed:.2f} m/s")
         facts["speed_max_m_s"] = speed
-    return (f"the grasp needs μ ≥ {ctx.mu_needed:.2f} at t = {w.t_s:.2f} s to hold with the {slip:.0%} slip margin, "
-            f"the object has μ = {mu:g}: {_either(parts)}", facts)
+    return (f"the grasp needs μ ≥ {ctx.mu_needed:.2f} at t = {w.t_s:.2f} s to hold with the {slip * 100:.0f} % slip "
+            f"margin, the object has μ = {mu:g}: {_either(parts)}", facts)
 
 
 def _friction_fn(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
@@ -198,24 +198,30 @@ def _stability(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
                 {"fn_needed_N": need, "fn_stable_N": bound, "fn_min_max_N": float(np.min(ctx.bound_N))})
     parts = []
     facts: dict[str, Any] = {"fn_needed_N": need, "fn_stable_N": bound}
-    if math.isfinite(ratio) and ratio > 1.0:
-        n_need = _vehicles_needed(len(ctx.statics), 1.0 / ratio)
-        m = float(np.max(ctx.samples.mass_kg))
-        parts += [f"add vehicles (≈ {n_need} in all)", f"lighten the payload to ≤ {m / ratio:.2f} kg{_of(ctx)}"]
-        facts.update(vehicles_needed=n_need, mass_max_kg=m / ratio)
 
-    def ok(k: int, lam: float) -> bool:
-        progs, _ = ctx.geometry(k)
-        s = progs.squeeze(_wrench(ctx, k, lam), al.fn_min_N, al.fn_max_N)
+    def holds(w: Arr, k: int) -> bool:
+        s = ctx.geometry(k)[0].squeeze(w, al.fn_min_N, al.fn_max_N)
         return s.ok and s.s <= 1.0
 
-    speed = _speed_that_passes(ctx, ok)
+    if math.isfinite(ratio) and ratio > 1.0:
+        n_need = _vehicles_needed(len(ctx.statics), 1.0 / ratio)
+        parts.append(f"add vehicles (≈ {n_need} in all)")
+        facts["vehicles_needed"] = n_need
+    mass = _mass_that_passes(ctx, holds)
+    if mass is not None:
+        parts.append(f"lighten the payload to ≤ {mass:.2f} kg{_of(ctx)}")
+        facts["mass_max_kg"] = mass
+    speed = _speed_that_passes(ctx, lambda k, lam: holds(_wrench(ctx, k, lam), k))
     if speed is not None:
         parts.append(f"lower the carry speed to ≤ {speed:.2f} m/s")
         facts["speed_max_m_s"] = speed
     parts.append("give the grasp a larger contact radius or stiffer tangential loops")
-    return (f"needs f_n ≥ {w.required:.2f} N for friction from {w.vehicle} at t = {w.t_s:.2f} s; this team is "
-            f"stable up to {bound:.2f} N of squeeze: {_either(parts)}", facts)
+    floor = ""
+    if al.fn_min_N > float(np.min(ctx.bound_N)):  # no remedy helps while the floor itself is above the bound
+        floor = f"lower allocation.fn_min_N to ≤ {float(np.min(ctx.bound_N)):.2f} N and "
+        facts["fn_min_max_N"] = float(np.min(ctx.bound_N))
+    return (f"needs f_n ≥ {need:.2f} N for friction from {w.vehicle} at t = {w.t_s:.2f} s; this team is "
+            f"stable up to {bound:.2f} N of squeeze: {floor}{_either(parts)}", facts)
 
 
 def _generic(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
@@ -279,14 +285,30 @@ def _wrench(ctx: CheckContext, k: int, lam: float) -> Arr:
     return np.asarray(ctx.samples.static_W[k] + lam * ctx.samples.dynamic_W[k])
 
 
-def _forces_at(ctx: CheckContext, k: int, lam: float) -> Arr | None:
+def _forces_at(ctx: CheckContext, k: int, lam: float) -> Arr:
     """The allocation's world-frame contact forces (N, 3) for sample k with its dynamic part scaled by lam."""
     al = ctx.sc.allocation
     progs, frames = ctx.geometry(k)
-    q = progs.allocate(_wrench(ctx, k, lam), al.fn_min_N, al.fn_max_N)
-    if not q.ok or q.x is None:
+    return contact_forces(progs, frames, _wrench(ctx, k, lam), al.fn_min_N, al.fn_max_N)
+
+
+def _mass_that_passes(ctx: CheckContext, holds: Callable[[Arr, int], bool]) -> float | None:
+    """The largest carried mass (scaling every sample's mass, the environment push kept) for which
+    ``holds(wrench, k)`` at every sample, or None (not even a weightless object)."""
+    smp = ctx.samples
+    mass_part = smp.static_W + smp.dynamic_W - smp.push_W
+    cands = list(range(smp.t_s.size))
+    x, _ = max_threshold(cands, lambda k, x: holds(smp.push_W[k] + (1.0 - x) * mass_part[k], k), 0.0, 1.0, 1.0)
+    if not math.isfinite(x) or x >= 1.0:
         return None
-    return np.asarray(np.einsum("nij,nj->ni", frames, q.x))
+    return (1.0 - x) * float(np.max(smp.mass_kg))
+
+
+def _loads_ok(ctx: CheckContext, k: int, lam: float, test: Callable[[VehicleStatics, VehicleLoads], bool]) -> bool:
+    """``test`` holds for every vehicle's loads at sample k with the dynamic part scaled by lam."""
+    f = _forces_at(ctx, k, lam)
+    a = lam * ctx.samples.a_W[k : k + 1]
+    return all(test(st, vehicle_loads(st, a, f[None, i])) for i, st in enumerate(ctx.statics))
 
 
 def _speed_that_passes(ctx: CheckContext, ok: Callable[[int, float], bool]) -> float | None:

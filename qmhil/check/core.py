@@ -34,7 +34,8 @@ from qmhil.check.samples import DEFAULT_DT_S, G_W, WrenchSamples, sample_referen
 from qmhil.check.vehicle import VehicleLoads, VehicleStatics, vehicle_loads, vehicle_statics
 from qmhil.config import Scenario
 
-__all__ = ["ROTOR_RESERVE", "THRUST_RESERVE", "CheckContext", "check_scenario", "max_threshold"]
+__all__ = ["ROTOR_RESERVE", "THRUST_RESERVE", "CheckContext", "check_scenario", "contact_forces", "evaluate",
+           "max_threshold"]
 
 Arr = NDArray[np.float64]
 
@@ -141,7 +142,7 @@ def evaluate(sc: Scenario, dt_s: float = DEFAULT_DT_S) -> tuple[CheckContext, li
         s = progs.squeeze(W[k], al.fn_min_N, al.fn_max_N)
         if s.ok:
             squeeze_need[k] = s.s * scale
-        forces[k] = _contact_forces(progs, frames, W[k], al.fn_min_N, al.fn_max_N)
+        forces[k] = contact_forces(progs, frames, W[k], al.fn_min_N, al.fn_max_N)
     loads = tuple(vehicle_loads(statics[i], smp.a_W, forces[:, i]) for i in range(n))
     uniq = sorted(seen.values())
     mu_star, mu_k = max_threshold(
@@ -300,7 +301,7 @@ def _grasp_rows(ctx: CheckContext, names: Sequence[str]) -> list[CheckRow]:
     return rows
 
 
-def _contact_forces(progs: ConePrograms, frames: Arr, w: Arr, lo: float, hi: float) -> Arr:
+def contact_forces(progs: ConePrograms, frames: Arr, w: Arr, lo: float, hi: float) -> Arr:
     """World-frame forces (N, 3) the allocation asks of each contact for wrench ``w``. When its ceiling ``hi``
     makes that infeasible, without the ceiling; when friction cannot hold ``w`` at all, the least-norm split of
     the grasp map (the load the vehicles carry whatever the grasp does)."""

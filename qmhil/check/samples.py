@@ -52,6 +52,7 @@ class WrenchSamples:
     R_W_O: Arr  # (K, 3, 3) reference attitude
     static_W: Arr  # (K, 6) weight and environment push: [f_o; τ_o] at rest at the reference pose
     dynamic_W: Arr  # (K, 6) m p̈_d and the rotational terms: scales with σ² when the reference is slowed by σ
+    push_W: Arr  # (K, 6) the environment push alone (part of static_W; does not scale with the mass)
 
     @property
     def wrench_W(self) -> Arr:
@@ -99,9 +100,10 @@ def sample_reference(sc: Scenario, dt_s: float = DEFAULT_DT_S) -> WrenchSamples:
     I_W = np.einsum("kij,jl,kml->kim", R, I_O, R) * scale[:, None, None]
     tau = np.einsum("kij,kj->ki", I_W, alpha) + np.cross(omega, np.einsum("kij,kj->ki", I_W, omega))
     push = np.array([_environment_push(sc, pi) for pi in p])
-    static = np.concatenate([-mass[:, None] * G_W + push, np.zeros((k, 3))], axis=1)
+    push6 = np.concatenate([push, np.zeros((k, 3))], axis=1)
+    static = np.concatenate([-mass[:, None] * G_W, np.zeros((k, 3))], axis=1) + push6
     dynamic = np.concatenate([mass[:, None] * a, tau], axis=1)
-    return WrenchSamples(t, mass, p, v, a, R, static, dynamic)
+    return WrenchSamples(t, mass, p, v, a, R, static, dynamic, push6)
 
 
 def object_inertia_O(sc: Scenario) -> Arr:
