@@ -297,8 +297,12 @@ def _mass_that_passes(ctx: CheckContext, holds: Callable[[Arr, int], bool]) -> f
     ``holds(wrench, k)`` at every sample, or None (not even a weightless object)."""
     smp = ctx.samples
     mass_part = smp.static_W + smp.dynamic_W - smp.push_W
-    cands = list(range(smp.t_s.size))
-    x, _ = max_threshold(cands, lambda k, x: holds(smp.push_W[k] + (1.0 - x) * mass_part[k], k), 0.0, 1.0, 1.0)
+    # the squeeze is homogeneous in the wrench but for the floor and the push: s = bound / need is near
+    ratio = np.nanmax(np.where(np.isnan(ctx.squeeze_need), np.inf, ctx.squeeze_need) / ctx.bound_N, axis=1)
+    worst = float(np.max(ratio))
+    guess = 1.0 - 1.0 / worst if math.isfinite(worst) and worst > 1.0 else None
+    x, _ = max_threshold(list(ctx.unique), lambda k, x: holds(smp.push_W[k] + (1.0 - x) * mass_part[k], k),
+                         0.0, 1.0, 1.0, guess=guess)
     if not math.isfinite(x) or x >= 1.0:
         return None
     return (1.0 - x) * float(np.max(smp.mass_kg))
@@ -318,7 +322,7 @@ def _speed_that_passes(ctx: CheckContext, ok: Callable[[int, float], bool]) -> f
     v_max = ctx.samples.speed_max_m_s
     if not np.any(dyn) or v_max <= 0.0:
         return None
-    cands = [int(k) for k in np.flatnonzero(dyn)]
+    cands = [k for k in ctx.unique if dyn[k]]
     x, _ = max_threshold(cands, lambda k, x: ok(k, 1.0 - x), 0.0, 1.0, 1.0)
     lam = 1.0 - x
     if not math.isfinite(x) or lam <= 0.0:

@@ -76,6 +76,7 @@ class CheckContext:
     loads: tuple[VehicleLoads, ...]
     mu_needed: float  # smallest μ (raw, before the slip margin) holding every sample; inf if none does
     mu_sample: int  # the sample that needs it (−1 if none)
+    unique: tuple[int, ...]  # one sample per distinct (wrench, attitude): a hold repeats its first sample
 
 
 def check_scenario(sc: Scenario, dt_s: float = DEFAULT_DT_S) -> CheckReport:
@@ -151,20 +152,22 @@ def evaluate(sc: Scenario, dt_s: float = DEFAULT_DT_S) -> tuple[CheckContext, li
     )
     mu_needed = 0.0 if mu_k < 0 else mu_star / (1.0 - al.slip_margin)  # −1: the normal forces alone hold it
     ctx = CheckContext(sc, smp, statics, bound, mu_eff, geometry, friction_need, squeeze_need,
-                       forces, loads, mu_needed, mu_k)
+                       forces, loads, mu_needed, mu_k, tuple(uniq))
     rows = _geometry_rows(sc, smp, statics) + _vehicle_rows(sc, smp, statics, loads)
     rows += _grasp_rows(ctx, names)
     return ctx, rows
 
 
 def max_threshold(cands: Sequence[int], feasible: Callable[[int, float], bool], lo: float, hi: float, cap: float,
-                  known_hi_ok: Sequence[bool] | None = None, rel_tol: float = _REL_TOL) -> tuple[float, int]:
+                  known_hi_ok: Sequence[bool] | None = None, rel_tol: float = _REL_TOL,
+                  guess: float | None = None) -> tuple[float, int]:
     """max over ``cands`` of the least x at which ``feasible(k, x)`` holds (monotone in x), and its k.
 
     Bisection on the candidates still infeasible at the lower end: a candidate feasible at a trial x cannot
     be the maximum once another is infeasible there, so the set shrinks with every infeasible trial and most
     samples are solved once or twice. ``(lo, -1)`` when every candidate holds at ``lo``; ``(inf, k)`` when one
-    does not hold even at ``cap``. ``known_hi_ok``: per candidate, already known to hold at ``hi``.
+    does not hold even at ``cap``. ``known_hi_ok``: per candidate, already known to hold at ``hi``; ``guess``:
+    an estimate of the answer, probed first with a point 2 % below it (a tight bracket in two passes).
     """
     cand = [k for k in cands if not feasible(k, lo)]
     if not cand:
@@ -180,8 +183,11 @@ def max_threshold(cands: Sequence[int], feasible: Callable[[int, float], bool], 
             return math.inf, cand[0]
         hi = min(2.0 * hi, cap)
         bad = [k for k in cand if not feasible(k, hi)]
+    probes = [] if guess is None else [guess, guess - 0.02 * (guess - lo)]
     while hi - lo > rel_tol * hi:
-        mid = 0.5 * (lo + hi)
+        mid = probes.pop(0) if probes else 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            continue
         bad = [k for k in cand if not feasible(k, mid)]
         if bad:
             lo, cand = mid, bad
