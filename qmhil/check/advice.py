@@ -176,6 +176,11 @@ def _friction_mu(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]
 
 def _friction_fn(row: CheckRow, ctx: CheckContext) -> tuple[str, dict[str, Any]]:
     w = row.worst
+    al = ctx.sc.allocation
+    if not math.isfinite(w.required):
+        return (f"no distribution with every f_n in [fn_min_N, fn_max_N] = [{al.fn_min_N:g}, {al.fn_max_N:g}] N "
+                f"holds the wrench at t = {w.t_s:.2f} s, although friction alone could: lower allocation.fn_min_N "
+                "or raise allocation.fn_max_N", {})
     return (f"friction needs f_n ≥ {w.required:.1f} N from {w.vehicle} at t = {w.t_s:.2f} s, above "
             f"allocation.fn_max_N = {w.available:g} N: raise allocation.fn_max_N or lighten the load",
             {"fn_needed_N": w.required})

@@ -293,8 +293,12 @@ def _grasp_rows(ctx: CheckContext, names: Sequence[str]) -> list[CheckRow]:
                                    float(t[ctx.mu_sample]) if ctx.mu_sample >= 0 else None),),
                      "smallest μ whose cones, shrunk by the slip margin, hold the wrench at every sample")]
     fric, stab = [], []
+    # where friction alone could hold the wrench under the ceiling but not with the floor as well (the
+    # allocation's bounds exclude every distribution), the need is unbounded
+    conflict = (np.isnan(ctx.squeeze_need).any(axis=1) & ~np.isnan(ctx.friction_need).any(axis=1)
+                & (np.nanmax(np.nan_to_num(ctx.friction_need, nan=0.0), axis=1) <= al.fn_max_N))
     for i, name in enumerate(names):
-        fk, fv = _worst(ctx.friction_need[:, i])
+        fk, fv = _worst(np.where(conflict, np.inf, ctx.friction_need[:, i]))
         fric.append(VehicleValue(name, fv, al.fn_max_N, float(t[fk])))
         sk, sv = _worst(ctx.squeeze_need[:, i])
         stab.append(VehicleValue(name, sv, float(ctx.bound_N[i]), float(t[sk])))
