@@ -14,11 +14,12 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# --force on transport and paper_fig5: the provisional grasp-stability bound refuses them (`qmhil check`)
 run: $(STAMP)
-	$(BIN)/qmhil run configs/transport.toml --out runs/transport
+	$(BIN)/qmhil run configs/transport.toml --out runs/transport --force
 
 sitl: $(STAMP)
-	$(BIN)/qmhil sitl configs/transport.toml --node-lag 1 --out runs/transport-sitl
+	$(BIN)/qmhil sitl configs/transport.toml --node-lag 1 --out runs/transport-sitl --force
 
 lint: $(STAMP)
 	$(BIN)/ruff check qmhil firmware_mocks tests
@@ -36,7 +37,7 @@ bench: $(STAMP)
 figures: $(STAMP)
 	$(BIN)/qmhil run configs/paper_fig4.toml --out runs/paper_fig4 --quiet
 	$(BIN)/qmhil log plot runs/paper_fig4/run.mcap --out docs/figures/paper_fig4
-	$(BIN)/qmhil run configs/paper_fig5.toml --out runs/paper_fig5 --quiet
+	$(BIN)/qmhil run configs/paper_fig5.toml --out runs/paper_fig5 --quiet --force
 	$(BIN)/qmhil log plot runs/paper_fig5/run.mcap --out docs/figures/paper_fig5
 
 clean:

@@ -50,8 +50,9 @@ def run(config: Path, duration_s: float = 3.0, speed: float = 1.0, out: Path | N
     out_dir = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="qmhil-bench-sitl-"))
     sets = loopback_sets(n)
     endpoint = sets[0].split("=", 1)[1]
+    # --force: the benchmark measures the machinery, whatever `qmhil check` says of the scenario
     argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(config), "--out", str(out_dir), "--duration",
-            repr(duration_s), "--speed", repr(speed), "--node-lag", str(int(node_lag)), "--quiet"]
+            repr(duration_s), "--speed", repr(speed), "--node-lag", str(int(node_lag)), "--quiet", "--force"]
     for s in sets:
         argv += ["--set", s]
     env = dict(os.environ)

@@ -14,5 +14,6 @@ FIG5 = ROOT / "configs" / "paper_fig5.toml"
 def fig5_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Output directory of ``qmhil run configs/paper_fig5.toml --duration 1`` (summary.json, run.mcap)."""
     out = tmp_path_factory.mktemp("fig5")
-    assert run_main(str(FIG5), str(out), duration_s=1.0, quiet=True) == 0
+    # force=True: the provisional grasp-stability bound refuses paper_fig5 (tests/check); the recording is tested here
+    assert run_main(str(FIG5), str(out), duration_s=1.0, quiet=True, force=True) == 0
     return out

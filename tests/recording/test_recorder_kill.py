@@ -34,7 +34,9 @@ def test_sigkill_leaves_a_readable_file(tmp_path, capsys):
     out = tmp_path / "run"
     mcap = out / "run.mcap"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, "-m", "qmhil.cli", "run", str(FIG5), "--out", str(out), "--quiet"],
+    argv = [sys.executable, "-m", "qmhil.cli", "run", str(FIG5), "--out", str(out), "--quiet",
+            "--force"]  # the provisional grasp-stability bound refuses paper_fig5 (tests/check)
+    proc = subprocess.Popen(argv,
                             cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     try:

@@ -17,7 +17,8 @@ TIMING = {"realtime_factor", "allocation_solve_us_p50", "allocation_solve_us_p99
 
 def _run(tmp_path, name):
     out = tmp_path / name
-    assert run_main(str(FIG5), str(out), duration_s=0.3, quiet=True) == 0
+    # force=True: the provisional grasp-stability bound refuses paper_fig5 (tests/check); the runner is tested here
+    assert run_main(str(FIG5), str(out), duration_s=0.3, quiet=True, force=True) == 0
     return json.loads((out / "summary.json").read_text()), out
 
 
@@ -71,11 +72,13 @@ def test_a_diverging_loop_stops_the_run_cleanly(tmp_path):
 
     out = tmp_path / "div"
     argv = [sys.executable, "-m", "qmhil.cli", "run", str(FIG5.parent / "transport.toml"), "--duration", "2",
-            "--out", str(out), "--quiet", "--set", "object.contact_stiffness_N_per_m=1e7"]
+            "--out", str(out), "--quiet", "--set", "object.contact_stiffness_N_per_m=1e7",
+            "--force"]  # the provisional grasp-stability bound refuses transport (tests/check): fly it anyway
     p = subprocess.run(argv, capture_output=True, text=True, timeout=300)
     assert p.returncode == 1, p.stderr
     assert "diverged at t = " in p.stderr and "Traceback" not in p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1
+    lines = [ln for ln in p.stderr.strip().splitlines() if not ln.startswith("qmhil: warning: ")]  # --force's
+    assert len(lines) == 1
     s = json.loads((out / "summary.json").read_text())
     assert 0.0 < s["duration_s"] < 2.0
     assert info(out / "run.mcap")["closed_cleanly"]

@@ -32,7 +32,8 @@ def child_env() -> dict[str, str]:
 def start_sitl(out: Path, duration_s: float | None, sets: list[str], *extra: str,
                scenario: Path = TRANSPORT) -> subprocess.Popen[bytes]:
     """``qmhil sitl scenario`` (its own duration if ``duration_s`` is None) in a new session, pipes captured."""
-    argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(scenario), "--out", str(out), "--quiet", *extra]
+    # --force: the provisional grasp-stability bound refuses transport (tests/check); SITL is tested here
+    argv = [sys.executable, "-m", "qmhil.cli", "sitl", str(scenario), "--out", str(out), "--quiet", "--force", *extra]
     if duration_s is not None:
         argv += ["--duration", str(duration_s)]
     for s in sets:
