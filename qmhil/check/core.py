@@ -51,7 +51,7 @@ ROTOR_RESERVE = 0.0
 """Share of each rotor's maximum kept free at trim: none. The per-rotor split is the trim's hard feasibility
 (the mixer must realise the thrust and the roll/pitch trim moment of the arm and the grasp with every rotor
 between 0 and its maximum); the attitude loop's allowance is :data:`THRUST_RESERVE` on the total. (The shipped
-transport's front rotors run at 79 % of their maximum at rest: a 10 % reserve here would be a second, uneven
+transport's front rotors run at 83 % of their maximum at rest: a 10 % reserve here would be a second, uneven
 reserve on the same thrust.)"""
 
 _MU_FLOOR = 1e-4  # "no friction" in the μ search (a zero-width cone is degenerate for an interior-point solver)
