@@ -83,7 +83,7 @@ def render_report(report: CheckReport, console: Any, elapsed_s: float | None = N
         warn = f" ({len(report.warnings)} advisory warning(s))" if report.warnings else ""
         console.print(f"[green]accepted[/]{warn}")
     else:
-        console.print(f"[bold red]{report.sentence}[/]", soft_wrap=True)
+        console.print(report.sentence, style="bold red", soft_wrap=True, markup=False)
 
 
 def _fmt(x: float, row: CheckRow) -> str:

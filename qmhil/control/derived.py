@@ -15,8 +15,8 @@ Chain of bandwidths, from the autopilot up:
   ζ_r = 1.2; the mass adaptation's Λ = ω_o / 3 and Γ = 2.5 m_o (kg per m²/s³: a 50 % mass error is learnt in
   about a second at the errors the impedance leaves);
 * the Kalman force estimator's measurement noise is the F/T sensor's (``noise.ft_std_N``²), its process
-  noise on the force's second derivative sets its bandwidth ω_f = (q / r)^¼ at the object loop's ω_o:
-  q = r ω_o⁴;
+  noise on the force's second derivative sets its bandwidth ω_f = (q / r)^¼ at the loop that uses the
+  estimate, the agent's ω_p (faster only passes noise into the setpoints): q = r ω_p⁴;
 * the allocation weighs normal force at α_n / α_s = 0.15 (α1 > α2, paper III-B: the cheaper normal force
   buys friction margin), floors each normal force at what the F/T noise asks for a tangential force to stay
   inside the cone (3 σ_F/T / μ_eff, μ_eff = (1 − slip margin) μ) and at 1.5 times what friction needs at rest,
@@ -101,8 +101,9 @@ def derived_values(sc: Scenario, explicit: Set[str] = frozenset()) -> dict[str, 
     # past the stability bound, and never under what friction needs nor what the F/T noise asks (3σ / μ_eff)
     fn_noise = 3.0 * math.sqrt(r_ft) / max(mu_eff, 1e-6)
     fn_fric = float(np.max(friction_floor_N(sc))) if sc.vehicles else 0.0
-    fn_stab = float(np.min(grasp_limits(sc, margin=0.0).fn_max_stable_N)) if sc.vehicles else math.inf
-    fn_min = max(fn_noise, fn_fric, min(GRIP_OVER_FRICTION * fn_fric, fn_stab))
+    fn_stab = float(np.min(grasp_limits(sc).fn_max_stable_N)) if sc.vehicles else math.inf
+    fn_max = min(_spare_thrust_N(v) for v in sc.vehicles) if sc.vehicles else 30.0
+    fn_min = min(max(fn_fric, min(max(fn_noise, GRIP_OVER_FRICTION * fn_fric), fn_stab)), fn_max)
     a_max = _max_reference_accel(sc)
     fn_min_set = sc.allocation.fn_min_N if "allocation.fn_min_N" in explicit else fn_min
     return {
@@ -117,11 +118,11 @@ def derived_values(sc: Scenario, explicit: Set[str] = frozenset()) -> dict[str, 
         "behavior.adapt_lambda": w_o / 3.0,
         "behavior.adapt_gain": 2.5 * m_o,
         "estimator.kf_ft_variance_N2": r_ft,
-        "estimator.kf_process_noise": r_ft * w_o**4,
+        "estimator.kf_process_noise": r_ft * w_p**4,
         "allocation.alpha_s": 1.0,
         "allocation.alpha_n": ALPHA_N_RATIO,
         "allocation.fn_min_N": fn_min,
-        "allocation.fn_max_N": min(_spare_thrust_N(v) for v in sc.vehicles) if sc.vehicles else 30.0,
+        "allocation.fn_max_N": fn_max,
     }
 
 

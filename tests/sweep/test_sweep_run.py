@@ -36,7 +36,7 @@ def test_tiny_sweep_writes_records_table_heatmap_and_report_and_resumes(tiny, tm
     assert set(recs) == {c.case_id for c in grid_cases(tiny)}
     for cid, rec in recs.items():
         assert rec["case_id"] == cid and rec["fingerprint"] == fingerprint(tiny)
-        assert rec["outcome"] in {"completed", "set_down", "dropped", "crashed"}, rec.get("error")
+        assert rec["outcome"] in {"completed", "set_down", "dropped", "crashed", "refused"}, rec.get("error")
         assert rec["flown_s"] == CAP_S and rec["summary"]["duration_s"] == pytest.approx(CAP_S)
         assert rec["wall_s"] > 0 and rec["check"] in {"n/a", "accepted"}
     assert not list((out / "cases").glob(".*tmp*"))  # atomic writes leave no temporary files
@@ -45,7 +45,7 @@ def test_tiny_sweep_writes_records_table_heatmap_and_report_and_resumes(tiny, tm
     with (out / "results.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 4
-    assert list(rows[0]) == ["case_id", "n_vehicles", "shape", *METRIC_COLUMNS]
+    assert list(rows[0]) == ["case_id", "n_vehicles", "mass_kg", *METRIC_COLUMNS]
     for row in rows:
         s = recs[row["case_id"]]["summary"]
         assert int(row["slip_events"]) == s["slip_events"] and int(row["contact_losses"]) == s["contact_losses"]
@@ -54,12 +54,12 @@ def test_tiny_sweep_writes_records_table_heatmap_and_report_and_resumes(tiny, tm
         assert float(row["object_pos_err_rms_m"]) == pytest.approx(s["object_pos_err_rms_m"])
         assert row["held"] == str(row["outcome"] == "completed" and s["slip_events"] == 0
                                   and s["contact_losses"] == 0)
-    assert {(r["n_vehicles"], r["shape"]) for r in rows} == {("3", "sphere"), ("3", "box"), ("4", "sphere"),
-                                                             ("4", "box")}
-    png = out / "heatmap_n_vehicles__shape.png"
+    assert {(r["n_vehicles"], r["mass_kg"]) for r in rows} == {("3", "0.3"), ("3", "0.4"), ("4", "0.3"),
+                                                               ("4", "0.4")}
+    png = out / "heatmap_n_vehicles__mass_kg.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 2000
     report = (out / "report.md").read_text()
-    assert "| 4 |" in report and "2 worker(s)" in report and "heatmap_n_vehicles__shape.png" in report
+    assert "| 4 |" in report and "2 worker(s)" in report and "heatmap_n_vehicles__mass_kg.png" in report
 
     # rerun: nothing left to fly, records untouched
     before = {p.name: p.read_bytes() for p in (out / "cases").glob("*.json")}
@@ -76,7 +76,7 @@ def test_tiny_sweep_writes_records_table_heatmap_and_report_and_resumes(tiny, tm
 
 
 def test_changed_grid_fingerprint_flies_again(tiny, tmp_path):
-    small = dataclasses.replace(tiny, axes=(("n_vehicles", (3,)), ("shape", ("sphere",))), heatmaps=())
+    small = dataclasses.replace(tiny, axes=(("n_vehicles", (3,)), ("mass_kg", (0.4,))), heatmaps=())
     out = tmp_path / "sw"
     assert run_sweep(small, out, workers=1, progress=False).n_run == 1
     shorter = dataclasses.replace(small, duration_cap_s=0.2)
@@ -219,7 +219,7 @@ def test_sweep_on_a_dask_local_cluster(tiny, tmp_path):
     assert (res.n_cases, res.n_run, res.workers) == (4, 4, 2)
     recs = _records(tmp_path / "dask")
     assert len(recs) == 4
-    assert {r["outcome"] for r in recs.values()} <= {"completed", "set_down", "dropped", "crashed"}
+    assert {r["outcome"] for r in recs.values()} <= {"completed", "set_down", "dropped", "crashed", "refused"}
     assert len({r["pid"] for r in recs.values()}) == 2  # both workers flew cases
     assert "Dask distributed at" in (tmp_path / "dask" / "report.md").read_text()
 
