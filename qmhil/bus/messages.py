@@ -136,6 +136,9 @@ class VehicleSetpoint(BusMessage, frozen=True, kw_only=True):
     p_ref_W: Vec3
     """Contact point at the object's reference pose, m."""
     v_ref_W: Vec3
+    mode: Literal["grasp", "free", "idle"] = "grasp"
+    """``grasp``: force control at the contact; ``free``: off the object, the end-effector tracks ``p_ref_W``
+    (backing off, landing); ``idle``: landed, motors idle (:mod:`qmhil.nodes.safety`)."""
     pub_wall_ns: int | None = None
     """Wall clock (``time.time_ns``, Unix epoch) when the supervisor published it: for measuring the
     supervisor → agent latency only (hosts need synchronised clocks), never for control."""
@@ -146,7 +149,7 @@ class VehicleSetpoint(BusMessage, frozen=True, kw_only=True):
         return cls(
             t_ns=t_ns, seq=seq, vehicle=vehicle, f_e_d_W=vec(cmd.f_e_d_W), p_o_W=vec(cmd.p_o_W),
             v_o_W=vec(cmd.v_o_W), a_o_W=vec(cmd.a_o_W), yaw_d_rad=float(cmd.yaw_d_rad), n_W=vec(cmd.n_W),
-            p_ref_W=vec(cmd.p_ref_W), v_ref_W=vec(cmd.v_ref_W), pub_wall_ns=pub_wall_ns,
+            p_ref_W=vec(cmd.p_ref_W), v_ref_W=vec(cmd.v_ref_W), mode=cmd.mode, pub_wall_ns=pub_wall_ns,  # type: ignore[arg-type]
         )  # fmt: skip
 
     def to_command(self) -> VehicleCommand:
@@ -154,7 +157,7 @@ class VehicleSetpoint(BusMessage, frozen=True, kw_only=True):
 
         a = _arr
         return VehicleCommand(a(self.f_e_d_W), a(self.p_o_W), a(self.v_o_W), a(self.a_o_W), float(self.yaw_d_rad),
-                              a(self.n_W), a(self.p_ref_W), a(self.v_ref_W))  # fmt: skip
+                              a(self.n_W), a(self.p_ref_W), a(self.v_ref_W), self.mode)  # fmt: skip
 
 
 class AgentTiming(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -235,6 +238,16 @@ class ArmCommand(BusMessage, frozen=True, kw_only=True):
     joint_torque_Nm: tuple[float, ...]
 
 
+class SafetyEventMsg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One fault the supervisor's grasp watch saw, or a change of the team's safety mode."""
+
+    t_s: float
+    kind: str
+    vehicle: int = -1
+    """The vehicle concerned, −1 for the team."""
+    detail: str = ""
+
+
 class AllocationReport(BusMessage, frozen=True, kw_only=True):
     """``supervisor/allocation``: one supervisor tick's force distribution and its health."""
 
@@ -253,6 +266,10 @@ class AllocationReport(BusMessage, frozen=True, kw_only=True):
     agents_alive: tuple[int, ...]
     """Vehicle indices whose agent liveliness token is present."""
     loop: LoopStats = msgspec.field(default_factory=LoopStats)
+    mode: str = "track"
+    """The team's safety mode (:mod:`qmhil.nodes.safety`): track, hold, set_down, release, landed."""
+    events: tuple[SafetyEventMsg, ...] = ()
+    """The grasp watch's events since the previous report."""
 
 
 class PlantTruth(BusMessage, frozen=True, kw_only=True):

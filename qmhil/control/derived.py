@@ -159,7 +159,7 @@ def grasp_limits(sc: Scenario, margin: float | None = None) -> GraspLimits:
     admittance target, which a tangential force error moves against the tangential anchor by k1 f / k_hold:
     1/k_t = h / (m_L g) + k1 / k_hold. Checked against closed-loop runs (transport: 0.6 kg at μ 0.6, f_n 2.7 N
     against a bound of 2.96 N, held; 0.8 kg, f_n 3.6 N, and a 3.5 N squeeze of the 0.4 kg sphere diverged)."""
-    from qmhil.model.qm import build_qm_model, decompose  # Pinocchio: only when asked
+    from qmhil.model.qm import build_qm_model  # Pinocchio: only when asked
 
     mg = STABILITY_MARGIN if margin is None else margin
     r = contact_radius_m(sc)

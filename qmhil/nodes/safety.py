@@ -140,14 +140,16 @@ def watch(st: SafetyState, prm: SafetyParams, t_s: float, readings: Sequence[Gra
             fn = -float(np.dot(r.f_hat_W, nrm))
             ft = float(np.linalg.norm(-np.asarray(r.f_hat_W) - fn * nrm))
             if fn_d > 0.5 and fn < prm.lost_fraction * fn_d:
-                low[i] = t_s if low[i] is None else low[i]
-                if t_s - low[i] >= prm.lost_after_s:
+                since = low[i]
+                low[i] = since = t_s if since is None else since
+                if t_s - since >= prm.lost_after_s:
                     why = "grasp_lost"
             else:
                 low[i] = None
             if fn > 0.5 and ft >= prm.slip_ratio * prm.mu * fn:
-                slip[i] = t_s if slip[i] is None else slip[i]
-                if t_s - slip[i] >= prm.slip_after_s:
+                since_s = slip[i]
+                slip[i] = since_s = t_s if since_s is None else since_s
+                if t_s - since_s >= prm.slip_after_s:
                     notes.append(SafetyEvent(t_s, "slip_suspect", i, f"|f_t| {ft:.2f} N at the cone's edge "
                                                                      f"(f_n {fn:.2f} N)"))
                     slip[i] = None

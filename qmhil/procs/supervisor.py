@@ -23,6 +23,7 @@ from qmhil.bus import messages as bm
 from qmhil.bus.messages import vec
 from qmhil.bus.session import Bus
 from qmhil.config import Scenario
+from qmhil.nodes.safety import GraspReading
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic
 from qmhil.procs.common import LoopMeter, bus_config, emit_stats, log, stop_on_signals
 
@@ -53,6 +54,8 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
                 lost_agents.append((last_t[0], parsed[1]))
                 log("supervisor", f"t={last_t[0] * 1e-9:.3f}: agent {parsed[1]} liveliness lost")
 
+        status_in = [bus.latest(k.status(i), bm.AgentStatus) for i in range(n)]
+        events_sent = 0
         agents = bus.watch_liveliness("agent", on_change=on_agent)
         bus.token("supervisor")
         log("supervisor", f"{n} vehicles, {sc.rates.supervisor_hz:g} Hz; waiting for object/state")
@@ -84,7 +87,20 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
             t0 = time.perf_counter_ns()
             lost = {i for _, i in lost_agents}
             active = [i not in lost for i in range(n)] if lost else None
-            state, cmds, alloc, ref, wrench = logic.step(state, o.t_run_ns * 1e-9, est, active=active)
+            readings = []
+            for i in range(n):
+                st_i = status_in[i].peek()
+                ok = st_i is not None and st_i.control == "active"
+                readings.append(GraspReading(np.array(st_i.f_hat_W) if ok else None,  # type: ignore[union-attr]
+                                             np.array(st_i.f_d_W) if ok else None,  # type: ignore[union-attr]
+                                             i not in lost))
+            state, cmds, alloc, ref, wrench = logic.step(state, o.t_run_ns * 1e-9, est, active=active,
+                                                         readings=readings)
+            new_events = state.safety.events[events_sent:]
+            events_sent = len(state.safety.events)
+            for ev in new_events:
+                log("supervisor", f"t={ev.t_s:.3f}: {ev.kind}"
+                    f"{'' if ev.vehicle is None else f' (vehicle {ev.vehicle})'}: {ev.detail}")
             if lost and not alloc.feasible:
                 # controlled abort (DESIGN §6): the agents left cannot hold the object; stop commanding and
                 # drop our liveliness, so every agent holds its grasp and then lands on its own
@@ -104,7 +120,9 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
                 residual=float(alloc.residual), solve_us=float(solve_us), wrench_W=vec(wrench),
                 m_hat_kg=float(state.behavior.m_hat), forces_W=tuple(vec(f) for f in alloc.forces_W),
                 friction_margin_N=vec(alloc.friction_margin),
-                agents_alive=tuple(sorted(agents.alive("agent"))), loop=meter.stats(),
+                agents_alive=tuple(sorted(agents.alive("agent"))), loop=meter.stats(), mode=state.safety.mode,
+                events=tuple(bm.SafetyEventMsg(t_s=e.t_s, kind=e.kind, vehicle=-1 if e.vehicle is None else e.vehicle,
+                                               detail=e.detail) for e in new_events),
             )  # fmt: skip
             alloc_out.put(last_report)
     emit_stats("supervisor", 0, {"loop": meter.as_dict(), "agents_lost": lost_agents,

@@ -41,7 +41,13 @@ from typing import Any
 import numpy as np
 
 from qmhil.recording import Recording
-from qmhil.runner.metrics import finite_or_none, force_error_fields, object_error_fields, solve_time_fields
+from qmhil.runner.metrics import (
+    DROP_SPEED_M_S,
+    finite_or_none,
+    force_error_fields,
+    object_error_fields,
+    solve_time_fields,
+)
 
 __all__ = ["SITL_KEYS", "SUMMARY_KEYS", "SitlRecording", "read_recording", "summarize"]
 
@@ -49,7 +55,8 @@ SUMMARY_KEYS = (
     "duration_s", "realtime_factor", "object_pos_err_rms_m", "object_pos_err_rms_last5s_m", "object_pos_err_max_m",
     "force_err_rms_n", "force_err_rms_settled_n", "estimator_err_rms_n", "lpf_baseline_err_rms_n", "slip_events",
     "contact_losses", "min_friction_margin", "allocation_infeasible_ticks", "allocation_solve_us_p50",
-    "allocation_solve_us_p99", "new_contacts_s", "final_mass_estimate_kg",
+    "allocation_solve_us_p99", "new_contacts_s", "final_mass_estimate_kg", "outcome", "max_object_fall_speed_m_s",
+    "events",
 )  # fmt: skip
 SITL_KEYS = (*SUMMARY_KEYS, "loops", "latency_us", "mode_events", "failsafe_events")
 
@@ -149,6 +156,7 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
         **solve_time_fields(solve),
         "new_contacts_s": [round(x, 6) for x in new_contacts],
         "final_mass_estimate_kg": float(alloc[-1]["m_hat_kg"]) if alloc else None,
+        **_outcome(truth, alloc),
     }
     t_lo, t_hi = (truth[0]["t_ns"], truth[-1]["t_ns"]) if truth else (0, -1)
     t_release = truth[0]["t_ns"] - truth[0]["t_run_ns"] if truth else 0
@@ -159,6 +167,26 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
     loops |= {f"agent-{i}": _loop(status[i], rx) for i in range(n_vehicles)}
     out |= {"loops": loops, "latency_us": _latency(status), **_events(status, t_release)}
     return {k: finite_or_none(out[k]) for k in SITL_KEYS}
+
+
+def _outcome(truth: list[dict[str, Any]], alloc: list[dict[str, Any]]) -> dict[str, Any]:
+    """``outcome``, the events and the object's largest fall speed, by the in-process metrics' rules
+    (:meth:`qmhil.runner.metrics.MetricsAccumulator.outcome`)."""
+    fall = max((float(m["object_v_W"][2]) for m in truth if m.get("object_v_W") is not None), default=0.0)
+    modes = {str(a.get("mode", "track")) for a in alloc}
+    events = [{"t_s": round(float(e["t_s"]), 6), "kind": str(e["kind"]),
+               "vehicle": None if e.get("vehicle", -1) < 0 else int(e["vehicle"]), "detail": str(e.get("detail", ""))}
+              for a in alloc for e in a.get("events", ())]
+    diverged = bool(truth) and not all(math.isfinite(x) for x in truth[-1]["object_p_W"])
+    if diverged:
+        outcome = "crashed"
+    elif fall > DROP_SPEED_M_S:
+        outcome = "dropped"
+    elif modes - {"track"}:
+        outcome = "set_down"
+    else:
+        outcome = "completed"
+    return {"outcome": outcome, "max_object_fall_speed_m_s": round(max(fall, 0.0), 4), "events": events}
 
 
 def _loop(msgs: list[dict[str, Any]], rx_ns: dict[int, int]) -> dict[str, Any] | None:

@@ -10,7 +10,6 @@ from qmhil.check import check_scenario
 from qmhil.config import load_scenario
 
 
-
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_shipped_config_passes_thrust_torque_friction_and_geometry(name: str) -> None:
     r = check_scenario(load_scenario(CONFIGS / f"{name}.toml"))
