@@ -17,12 +17,23 @@ the consumers call (``get_msgId``, ``get_type``, ``get_srcSystem``, ``get_srcCom
 ``get_msgbuf``, ``to_dict``); everything else goes through pymavlink. Messages with ``char`` fields (params,
 STATUSTEXT) always take pymavlink's path.
 
-Signing (MAVLink 2, :class:`SigningConfig`): outgoing frames are signed; incoming frames must carry a
-valid signature with a fresh timestamp, except the message ids in ``allow_unsigned_msgids`` (PX4:
-HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION). The signature is checked by us *before*
-pymavlink sees the frame, so a forged frame cannot advance a stream's replay timestamp. The
-signing timestamp (10 µs units since 2015-01-01) is derived from the injected clock:
-``timestamp_offset_10us + now_ns // 10_000``.
+Signing (MAVLink 2, :class:`SigningConfig`): outgoing frames are signed; an incoming frame is checked
+by us, in the order of the MAVLink C library PX4 uses: CRC, then signature (SHA-256 of key + frame up
+to the timestamp, first 48 bits), then the timestamp of its stream (link id, system, component): it
+must be newer than the stream's last one (a replay or a reordered frame is dropped), and a stream seen
+for the first time must be at most :data:`NEW_STREAM_WINDOW_10US` (one minute, the MAVLink rule) behind
+the receiver's own timestamp. Only a frame that passes all three updates the stream's timestamp, so a
+forged frame cannot poison the replay window. Unsigned frames, and frames whose signature does not
+verify, are accepted only for the message ids in ``allow_unsigned_msgids`` (PX4's allow-list, see
+:data:`PX4_UNSIGNED_ALLOWLIST`) and for COMMAND_LONG / COMMAND_INT carrying a command in
+``allow_unsigned_commands`` (empty on an API link; the read-only commands on a GCS link, see
+:data:`GCS_READONLY_COMMANDS`); everything else is dropped and counted (``unsigned_rejected``,
+``bad_signature``, ``replayed``, ``stale_timestamp``). The stream table can be shared by the codecs of
+one autopilot's links (``streams``), as PX4 shares it, so a frame cannot be replayed on another link.
+The signing timestamp (10 µs units since 2015-01-01) is derived from the injected clock:
+``timestamp_offset_10us + now_ns // 10_000``, never going backwards, and pulled up to the newest
+verified timestamp received (as pymavlink does). Decoding never raises; signed frames decode on the
+lean path too (the replay state is ours, not pymavlink's).
 """
 
 from __future__ import annotations
@@ -39,6 +50,10 @@ from fastcrc import crc16
 from pymavlink.dialects.v20 import common as mavlink
 
 __all__ = [
+    "GCS_READONLY_COMMANDS",
+    "GCS_READONLY_MSGIDS",
+    "NEW_STREAM_WINDOW_10US",
+    "PX4_UNSIGNED_ALLOWLIST",
     "complete_frames_prefix",
     "CodecStats",
     "LeanMessage",
@@ -68,6 +83,52 @@ PX4_UNSIGNED_ALLOWLIST: frozenset[int] = frozenset(
         mavlink.MAVLINK_MSG_ID_COLLISION,
     }
 )
+"""Messages PX4 accepts unsigned while signing is active (PX4 docs ``mavlink/message_signing.md``,
+"Unsigned Message Allowlist", and ``mavlink_sign_control.cpp``). The list changed over PX4's history: the
+first ``MavlinkSignControl`` had RADIO_STATUS, ADSB_VEHICLE and COLLISION (plus the ``MAV_SIGN_CFG`` modes);
+HEARTBEAT was added for link discovery; the newest source keeps HEARTBEAT and RADIO_STATUS on every link
+and ADSB_VEHICLE / COLLISION only on a link configured for a traffic receiver. This is the documented list."""
+
+GCS_READONLY_MSGIDS: frozenset[int] = PX4_UNSIGNED_ALLOWLIST | frozenset(
+    {
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+        mavlink.MAVLINK_MSG_ID_TIMESYNC,
+        mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+        mavlink.MAVLINK_MSG_ID_PING,
+        mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+        mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+    }
+)
+"""What an unsigned ground station may send on a GCS link under the read-only policy (qmhil's, not PX4's:
+PX4 enforces signing on every link): requests that read, never a message that changes the vehicle (no
+PARAM_SET, SET_MODE, SET_ATTITUDE_TARGET, SETUP_SIGNING, mission upload). Commands: see
+:data:`GCS_READONLY_COMMANDS`."""
+
+GCS_READONLY_COMMANDS: frozenset[int] = frozenset(
+    {
+        mavlink.MAV_CMD_REQUEST_MESSAGE,
+        mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+        mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION,
+    }
+)
+"""COMMAND_LONG / COMMAND_INT commands accepted unsigned on a read-only GCS link: requests for messages and
+telemetry rates of that link (the mock keeps intervals per link). Arming, disarming, mode changes, landing,
+termination and every other command need a valid signature."""
+
+NEW_STREAM_WINDOW_10US = 6_000_000
+"""A signed stream seen for the first time is accepted only if its timestamp is at most this far (one minute,
+in 10 µs units) behind the receiver's own signing timestamp (MAVLink signing guide; pymavlink and the C
+library PX4 uses)."""
+
+_COMMAND_MSGIDS = frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT})
+_COMMAND_OFFSET = 28
+"""Byte offset of the uint16 ``command`` in the COMMAND_LONG and COMMAND_INT payloads (wire order)."""
+
+Streams = dict[tuple[int, int, int], int]
+"""Signing stream (link id, system id, component id) → last accepted timestamp (10 µs units)."""
 
 
 def encode_param_value(value: float | int, param_type: int) -> float:
@@ -101,6 +162,9 @@ class SigningConfig:
     timestamp_offset_10us: int = 0
     """Added to ``now_ns // 10_000`` to form the signing timestamp (see signing_offset_for_wall_clock)."""
     allow_unsigned_msgids: frozenset[int] = PX4_UNSIGNED_ALLOWLIST
+    """Message ids accepted without a valid signature (PX4's allow-list by default; empty: none)."""
+    allow_unsigned_commands: frozenset[int] = frozenset()
+    """COMMAND_LONG / COMMAND_INT commands accepted without a valid signature (a read-only GCS link's)."""
     sign_outgoing: bool = True
 
     def __post_init__(self) -> None:
@@ -122,9 +186,15 @@ class CodecStats:
     bad_crc: int = 0
     bad_incompat_flags: int = 0
     bad_signature: int = 0
-    """Signed frames with a wrong signature or a replayed/old timestamp."""
+    """Signed frames whose signature does not verify (wrong key, forged, altered)."""
     unsigned_rejected: int = 0
-    """Unsigned frames dropped because signing is enforced."""
+    """Unsigned frames dropped because signing is enforced (not allow-listed)."""
+    replayed: int = 0
+    """Correctly signed frames whose timestamp is not newer than their stream's last one (replay, reorder)."""
+    stale_timestamp: int = 0
+    """Correctly signed frames opening a stream more than a minute behind the receiver's timestamp."""
+    signed_ok: int = 0
+    """Frames whose signature and timestamp verified (counted in ``frames_ok`` too)."""
     unknown_msgid: int = 0
     """Well-formed frames of messages outside the dialect (not counted in bad_total)."""
     other_errors: int = 0
@@ -139,6 +209,8 @@ class CodecStats:
             + self.bad_incompat_flags
             + self.bad_signature
             + self.unsigned_rejected
+            + self.replayed
+            + self.stale_timestamp
             + self.other_errors
         )
 
@@ -149,24 +221,26 @@ class _NullFile:
 
 
 class MavCodec:
-    """MAVLink 2 encoder/decoder for one local identity (sysid, compid) on one link."""
+    """MAVLink 2 encoder/decoder for one local identity (sysid, compid) on one link.
 
-    def __init__(self, sysid: int, compid: int, *, signing: SigningConfig | None = None, lean: bool = False) -> None:
+    ``streams``: the signing stream table to use (share one between the codecs of an autopilot's links);
+    a fresh one by default."""
+
+    def __init__(self, sysid: int, compid: int, *, signing: SigningConfig | None = None, lean: bool = False,
+                 streams: Streams | None = None) -> None:
         if not 1 <= sysid <= 255 or not 0 <= compid <= 255:
             raise ValueError(f"invalid MAVLink identity {sysid}/{compid}")
         self.mav = mavlink.MAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self._dec = mavlink.MAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
+        """Decoder without a key: the signature and the replay state are checked here, before it."""
+        self._dec.robust_parsing = True
         self.stats = CodecStats()
-        self._signing = signing
-        self.lean = lean and signing is None
-        """Decode the messages of the lean table into :class:`LeanMessage` (never with signing: pymavlink
-        keeps the per-stream replay timestamps)."""
-        if signing is not None:
-            self.mav.signing.secret_key = signing.secret_key
-            self.mav.signing.link_id = signing.link_id
-            self.mav.signing.sign_outgoing = signing.sign_outgoing
-            allowed = signing.allow_unsigned_msgids
-            self.mav.signing.allow_unsigned_callback = lambda _mav, msgid: msgid in allowed
+        self.streams: Streams = streams if streams is not None else {}
+        self.lean = lean
+        """Decode the messages of the lean table into :class:`LeanMessage`."""
+        self._signing: SigningConfig | None = None
+        self.set_signing(signing)
 
     @property
     def sysid(self) -> int:
@@ -179,6 +253,26 @@ class MavCodec:
     @property
     def signing_enabled(self) -> bool:
         return self._signing is not None
+
+    @property
+    def signing(self) -> SigningConfig | None:
+        return self._signing
+
+    def set_signing(self, signing: SigningConfig | None, initial_timestamp_10us: int | None = None) -> None:
+        """Turn signing on with ``signing`` (a new key, allow-lists, link id) or off (None); the outgoing
+        timestamp is raised to ``initial_timestamp_10us`` if given (SETUP_SIGNING's). Stream timestamps are
+        kept (PX4 keeps them across a key change)."""
+        self._signing = signing
+        s = self.mav.signing
+        if signing is None:
+            s.secret_key = None
+            s.sign_outgoing = False
+        else:
+            s.secret_key = signing.secret_key
+            s.link_id = signing.link_id
+            s.sign_outgoing = signing.sign_outgoing
+        if initial_timestamp_10us is not None:
+            s.timestamp = max(int(s.timestamp), int(initial_timestamp_10us))
 
     def encode(self, msg: mavlink.MAVLink_message, now_ns: int) -> bytes:
         """Serialise one message (signed if configured) and advance the sequence number."""
@@ -216,14 +310,17 @@ class MavCodec:
         mav.seq = (mav.seq + 1) % 256
         return buf
 
-    def decode_datagram(self, data: bytes) -> list[Any]:
+    def decode_datagram(self, data: bytes, now_ns: int | None = None) -> list[Any]:
         """All valid messages in one datagram, in order. Never raises; bad frames are counted.
 
-        pymavlink message objects, or :class:`LeanMessage` for the lean table if the codec is ``lean``."""
+        pymavlink message objects, or :class:`LeanMessage` for the lean table if the codec is ``lean``.
+        ``now_ns`` (the injected clock) dates the receiver's signing timestamp for the new-stream window;
+        without it the last outgoing timestamp is used."""
         self.stats.datagrams += 1
         out: list[Any] = []
         view = data if type(data) is bytes else bytes(data)
         lean = self.lean
+        signing = self._signing
         i, n = 0, len(view)
         while i < n:
             b = view[i]
@@ -237,6 +334,7 @@ class MavCodec:
                 if n - i < 2:
                     self._bad("truncated")
                     break
+                flags = 0
                 length = 8 + view[i + 1]
             else:
                 j = i + 1
@@ -250,23 +348,102 @@ class MavCodec:
                 break
             frame = view[i : i + length]
             i += length
+            verified = False
+            if signing is not None:
+                verdict = self._verify(signing, frame, now_ns)
+                if verdict is None:
+                    continue  # counted
+                verified = verdict
+                if not verified and flags & _SIGNED:
+                    msg = self._decode_frame(bytearray(frame))  # allow-listed with a bad signature: unsigned
+                    if msg is not None:
+                        out.append(msg)
+                    continue
             if lean and b == _V2 and not flags & ~_SIGNED:
                 spec = _lean_spec(frame[7] | (frame[8] << 8) | (frame[9] << 16))
                 if spec is not None:
-                    msg = self._decode_lean(spec, frame)
+                    msg = self._decode_lean(spec, frame, crc_checked=signing is not None)
                     if msg is not None:
+                        if verified:
+                            msg._signed = True
                         out.append(msg)
                     continue
             msg = self._decode_frame(bytearray(frame))
             if msg is not None:
+                if verified:
+                    msg._signed = True
                 out.append(msg)
         return out
 
     # ------------------------------------------------------------------ private
-    def _decode_lean(self, spec: _LeanSpec, frame: bytes) -> LeanMessage | None:
-        """pymavlink's decode of an unsigned codec (CRC with CRC_EXTRA, zero-padded payload), lean."""
+    def _verify(self, cfg: SigningConfig, frame: bytes, now_ns: int | None) -> bool | None:
+        """The signing verdict on one whole frame: True (signature and timestamp verified), False (not
+        verified but allow-listed: use it as unsigned) or None (dropped and counted). A frame with a bad CRC
+        (or of an unknown message, or with unknown incompatibility flags) is counted as such, never as a
+        signing failure."""
+        if frame[0] == _V2:
+            flags = frame[2]
+            if flags & ~_SIGNED:
+                self._bad("bad_incompat_flags")
+                return None
+            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+            header, trailer = 10, 2 + (_SIG_LEN if flags & _SIGNED else 0)
+        else:
+            flags, msgid, header, trailer = 0, frame[5], 6, 2
+        cls = mavlink.mavlink_map.get(msgid)
+        if cls is None:
+            self._bad("unknown_msgid")
+            return None
+        end = len(frame) - trailer
+        if frame[end] | (frame[end + 1] << 8) != _mcrf4xx(frame[1:end] + bytes((cls.crc_extra,))):
+            self._bad("bad_crc")
+            return None
+        if flags & _SIGNED:
+            if hashlib.sha256(cfg.secret_key + frame[:-6]).digest()[:6] == frame[-6:]:
+                ts = int.from_bytes(frame[-12:-6], "little")
+                stream = (frame[-13], frame[5], frame[6])
+                last = self.streams.get(stream)
+                own = self.mav.signing
+                if last is not None:
+                    if ts <= last:
+                        self._bad("replayed")
+                        return None
+                else:
+                    local = int(own.timestamp)
+                    if now_ns is not None:
+                        local = max(local, cfg.timestamp_offset_10us + now_ns // 10_000)
+                    if ts + NEW_STREAM_WINDOW_10US < local:
+                        self._bad("stale_timestamp")
+                        return None
+                self.streams[stream] = ts
+                if ts > own.timestamp:
+                    own.timestamp = ts
+                self.stats.signed_ok += 1
+                return True
+            if self._unsigned_ok(cfg, msgid, frame, header, end):
+                self.stats.by_reason["bad_signature_allowlisted"] = (
+                    self.stats.by_reason.get("bad_signature_allowlisted", 0) + 1)
+                return False
+            self._bad("bad_signature")
+            return None
+        if self._unsigned_ok(cfg, msgid, frame, header, end):
+            return False
+        self._bad("unsigned_rejected")
+        return None
+
+    @staticmethod
+    def _unsigned_ok(cfg: SigningConfig, msgid: int, frame: bytes, header: int, end: int) -> bool:
+        if msgid in cfg.allow_unsigned_msgids:
+            return True
+        if msgid in _COMMAND_MSGIDS and cfg.allow_unsigned_commands:
+            cmd = (frame[header:end] + bytes(_COMMAND_OFFSET + 2))[_COMMAND_OFFSET:_COMMAND_OFFSET + 2]
+            return int.from_bytes(cmd, "little") in cfg.allow_unsigned_commands
+        return False
+
+    def _decode_lean(self, spec: _LeanSpec, frame: bytes, crc_checked: bool = False) -> LeanMessage | None:
+        """pymavlink's decode (CRC with CRC_EXTRA unless ``crc_checked``, zero-padded payload), lean."""
         end = len(frame) - (2 + (_SIG_LEN if frame[2] & _SIGNED else 0))
-        if frame[end] | (frame[end + 1] << 8) != _mcrf4xx(frame[1:end] + spec.crc_extra):
+        if not crc_checked and frame[end] | (frame[end + 1] << 8) != _mcrf4xx(frame[1:end] + spec.crc_extra):
             self._bad("bad_crc")
             return None
         self.stats.frames_ok += 1
@@ -278,26 +455,12 @@ class MavCodec:
         if frame[0] == _V2 and frame[2] & ~_SIGNED:
             self._bad("bad_incompat_flags")
             return None
-        if self._signing is not None and frame[0] == _V2 and frame[2] & _SIGNED:
-            digest = hashlib.sha256(self._signing.secret_key + bytes(frame[:-6])).digest()[:6]
-            if digest != bytes(frame[-6:]):
-                msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-                if msgid not in self._signing.allow_unsigned_msgids:
-                    self._bad("bad_signature")
-                    return None
-        elif self._signing is not None:
-            msgid = (frame[7] | (frame[8] << 8) | (frame[9] << 16)) if frame[0] == _V2 else frame[5]
-            if msgid not in self._signing.allow_unsigned_msgids:
-                self._bad("unsigned_rejected")
-                return None
         try:
-            msg = self.mav.decode(frame)
+            msg = self._dec.decode(frame)
         except mavlink.MAVError as err:
             text = str(getattr(err, "message", err))
             if "CRC" in text:
                 self._bad("bad_crc")
-            elif "signature" in text:
-                self._bad("bad_signature")
             else:
                 self._bad("other_errors", text)
             return None
@@ -319,11 +482,12 @@ class MavCodec:
 class LeanMessage:
     """A decoded message of the lean table: its fields as attributes (pymavlink's names, arrays as lists)."""
 
-    __slots__ = ("_frame",)
+    __slots__ = ("_frame", "_signed")
     msg_id: ClassVar[int] = -1
     msgname: ClassVar[str] = ""
     fieldnames: ClassVar[list[str]] = []
     _frame: bytes
+    _signed: bool
 
     def get_msgId(self) -> int:
         return self.msg_id
@@ -341,7 +505,11 @@ class LeanMessage:
         return self._frame[4]
 
     def get_signed(self) -> bool:
-        return False  # lean codecs verify no signatures (as pymavlink without a key)
+        """True if the frame was signed and its signature and timestamp verified (a codec with a key)."""
+        try:
+            return self._signed
+        except AttributeError:
+            return False
 
     def get_msgbuf(self) -> bytearray:
         return bytearray(self._frame)

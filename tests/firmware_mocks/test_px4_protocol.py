@@ -234,7 +234,7 @@ def test_signing_enforced_when_configured() -> None:
     frame = b.peer.command_long(1, 1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now_ns=b.t_ns)
     b.deliver(frame)
     b.deliver(frame)
-    assert len(b.peer.acks()) == 1 and stats.bad_signature == 2
+    assert len(b.peer.acks()) == 1 and stats.bad_signature == 1 and stats.replayed == 1
 
 
 def test_forged_frame_does_not_poison_the_replay_window() -> None:

@@ -110,10 +110,23 @@ def test_lean_frames_match_pymavlink(name: str, signed: bool) -> None:
         assert ref_dec.stats == lean_dec.stats  # bad frames counted alike (truncated, bad CRC, junk)
 
 
-def test_string_messages_and_signed_decoding_stay_on_pymavlink() -> None:
+def test_string_messages_stay_on_pymavlink() -> None:
     enc = MavCodec(1, 1)
     frame = enc.pack(mavlink.MAVLINK_MSG_ID_STATUSTEXT, 0, 4, b"hello")
     (msg,) = MavCodec(2, 2, lean=True).decode_datagram(frame)
     assert not isinstance(msg, LeanMessage) and msg.text == "hello"
-    signing = SigningConfig(bytes(32))
-    assert not MavCodec(2, 2, signing=signing, lean=True).lean
+
+
+def test_signed_frames_decode_lean_with_their_verdict() -> None:
+    """A signing codec decodes on the lean path too (the replay state is the codec's): same fields as
+    pymavlink's, and ``get_signed`` says the signature verified."""
+    key = SigningConfig(bytes(range(32)), timestamp_offset_10us=5_000)
+    enc = MavCodec(3, 1, signing=key)
+    frame = enc.pack(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 10_000, 7, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3)
+    lean, ref = MavCodec(9, 9, signing=key, lean=True), MavCodec(9, 9, signing=key)
+    (a,), (b,) = ref.decode_datagram(frame, 10_000), lean.decode_datagram(frame, 10_000)
+    assert isinstance(b, LeanMessage) and not isinstance(a, LeanMessage)
+    assert a.get_signed() and b.get_signed()
+    assert (a.time_boot_ms, a.rollspeed, a.yawspeed) == (b.time_boot_ms, b.rollspeed, b.yawspeed)
+    (u,) = MavCodec(9, 9, lean=True).decode_datagram(frame)  # no key: decoded, not verified
+    assert not u.get_signed()
