@@ -35,7 +35,21 @@ MAVLink links (``receive`` / ``outbox``), each with its own message intervals an
 * Telemetry at per-link intervals (defaults in :data:`DEFAULT_STREAM_HZ`; SET_MESSAGE_INTERVAL:
   −1 disables, 0 restores the default): ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
   HIGHRES_IMU, SYS_STATUS, ATTITUDE_TARGET, EXTENDED_SYS_STATE, ALTITUDE, HEARTBEAT.
-* MAVLink 2 signing when ``Px4MockConfig.signing`` is set (PX4's unsigned allow-list).
+* MAVLink 2 signing when ``Px4MockConfig.signing`` holds a key, as PX4 with a key on its SD card: every
+  outgoing frame is signed; incoming frames must verify (signature, then a timestamp newer than the
+  stream's last, a new stream at most a minute old) except PX4's unsigned allow-list (HEARTBEAT,
+  RADIO_STATUS, ADSB_VEHICLE, COLLISION); everything else is dropped and counted
+  (``MockCounters.unsigned_rejected``, ``bad_signature``, ``replayed``, ``stale_timestamp``; a ``signing``
+  event at the first drop of each kind and at every power of two). The stream table is shared by all
+  links (a frame cannot be replayed on another one). A link named in ``unsigned_readonly_endpoints`` (the
+  GCS link by default) takes unsigned *read-only* traffic too — requests, parameter reads, message
+  intervals — but arming, disarming, mode changes, parameter writes, setpoints and SETUP_SIGNING need a
+  signature there as well (qmhil's policy: PX4 itself enforces signing on every link).
+  SETUP_SIGNING as PX4 accepts it (docs ``mavlink/message_signing.md``): on any link, only if broadcast
+  or addressed to the mock, never while armed; with no key yet, the first one (unsigned) provisions the
+  key; with a key, it must be signed with it (the codec drops it otherwise) and it changes the key, or
+  disables signing with an all-zero key and timestamp. The new key is the mock's in memory (PX4 writes
+  it to its SD card; the caller owns persistence). No ACK (the message has none).
 
 Plant link: either call :meth:`Px4Mock.tick` with a vehicle state (in-process runner) or feed the
 simulator's bytes to :meth:`Px4Mock.receive_sim` (HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION; a TCP
@@ -73,7 +87,15 @@ from firmware_mocks.px4_params import (
     encode_param_value,
 )
 from qmhil._fastnew import fast_constructor
-from qmhil.link.codec import MavCodec, SigningConfig, complete_frames_prefix, mavlink
+from qmhil.link.codec import (
+    GCS_READONLY_COMMANDS,
+    GCS_READONLY_MSGIDS,
+    MavCodec,
+    SigningConfig,
+    Streams,
+    complete_frames_prefix,
+    mavlink,
+)
 from qmhil.link.px4_modes import Px4AutoSubMode, Px4MainMode, custom_mode
 
 __all__ = [
@@ -291,6 +313,17 @@ class MockCounters:
     sim_messages: int = 0
     sim_refused: int = 0
     """Simulator messages refused (a HIL_STATE_QUATERNION whose attitude is a zero quaternion): never estimated."""
+    unsigned_rejected: int = 0
+    """MAVLink frames dropped unsigned while signing is active (not allow-listed on their link)."""
+    bad_signature: int = 0
+    """Signed frames whose signature does not verify (wrong key, forged, altered)."""
+    replayed: int = 0
+    """Correctly signed frames not newer than their stream's last (replays, reordering)."""
+    stale_timestamp: int = 0
+    """Correctly signed frames opening a stream more than a minute behind the mock's timestamp."""
+    setup_signing_accepted: int = 0
+    setup_signing_rejected: int = 0
+    """SETUP_SIGNING refused: armed, or a blank key while signing is off."""
     rejections: dict[str, int] = field(default_factory=dict)
     notes: dict[str, int] = field(default_factory=dict)
     """Accepted-but-noteworthy setpoints (e.g. thrust_body requested but not readable)."""
@@ -314,6 +347,11 @@ class Px4MockConfig:
     params: Mapping[str, float | int] = field(default_factory=dict)
     """Overrides of parameter defaults (e.g. {"COM_OBL_RC_ACT": 5})."""
     signing: SigningConfig | None = None
+    """The signing key, clock offset and allow-list of every link (None: no key, signing off until a
+    SETUP_SIGNING provisions one). Each link signs with its own link id (its index in ``endpoints``)."""
+    unsigned_readonly_endpoints: tuple[str, ...] = ("gcs",)
+    """Links that also take unsigned read-only traffic (:data:`~qmhil.link.codec.GCS_READONLY_MSGIDS`,
+    :data:`~qmhil.link.codec.GCS_READONLY_COMMANDS`); every other link has PX4's allow-list only."""
     endpoints: tuple[str, ...] = ("api",)
     """Names of the MAVLink links; each has its own message intervals. Unknown names are added on use."""
     sim_endpoint: str = "sim"
@@ -405,6 +443,11 @@ class Px4Mock:
         self.events: list[MockEvent] = []
         self._out: list[tuple[str, bytes]] = []
         self._links: dict[str, _Link] = {}
+        self._signing = cfg.signing
+        """The active signing key and clock (None: off), as SETUP_SIGNING leaves it."""
+        self._signing_streams: Streams = {}
+        """The signing stream table shared by every link (PX4 shares it across its instances)."""
+        self._signing_seen: dict[str, int] = {}
         for name in cfg.endpoints:
             self._link(name)
         self._sim_codec = MavCodec(cfg.sysid, cfg.compid, lean=True)
@@ -510,11 +553,26 @@ class Px4Mock:
         """Handle one MAVLink datagram that arrived on ``endpoint`` at ``now_ns``."""
         self._now_ns = max(self._now_ns, int(now_ns))
         link = self._link(endpoint)
-        for msg in link.codec.decode_datagram(datagram):
+        codec = link.codec
+        if codec.signing_enabled:
+            st = codec.stats
+            before = (st.unsigned_rejected, st.bad_signature, st.replayed, st.stale_timestamp)
+            msgs = codec.decode_datagram(datagram, int(now_ns))
+            after = (st.unsigned_rejected, st.bad_signature, st.replayed, st.stale_timestamp)
+            if after != before:
+                self._count_signing(endpoint, before, after, int(now_ns))
+        else:
+            msgs = codec.decode_datagram(datagram, int(now_ns))
+        for msg in msgs:
             try:
                 self._handle(msg, endpoint, int(now_ns))
             except (ValueError, TypeError, OverflowError, IndexError) as err:  # malformed field values
                 self._event(now_ns, "error", f"{msg.get_type()}: {err}")
+
+    @property
+    def signing_active(self) -> bool:
+        """A key is loaded: outgoing frames are signed, incoming ones must verify (the allow-lists aside)."""
+        return self._signing is not None
 
     def tick(self, now_ns: int, vehicle_state: VehicleStateLike | None = None) -> None:
         """Advance the mock to ``now_ns``: failsafes, control steps at the control rate, telemetry."""
@@ -556,10 +614,37 @@ class Px4Mock:
         link = self._links.get(name)
         if link is None:
             intervals = {mid: int(round(1e6 / hz)) for mid, hz in DEFAULT_STREAM_HZ.items()}
-            codec = MavCodec(self.config.sysid, self.config.compid, signing=self.config.signing, lean=True)
+            codec = MavCodec(self.config.sysid, self.config.compid, signing=self._link_signing(name, len(self._links)),
+                             lean=True, streams=self._signing_streams)
             link = _Link(codec, intervals, {})
             self._links[name] = link
         return link
+
+    def _link_signing(self, name: str, link_id: int) -> SigningConfig | None:
+        """The signing configuration of link ``name``: the active key, its own link id, its allow-list."""
+        base = self._signing
+        if base is None:
+            return None
+        if name in self.config.unsigned_readonly_endpoints:
+            return replace(base, link_id=link_id & 0xFF, allow_unsigned_msgids=base.allow_unsigned_msgids
+                           | GCS_READONLY_MSGIDS, allow_unsigned_commands=base.allow_unsigned_commands
+                           | GCS_READONLY_COMMANDS)
+        return replace(base, link_id=link_id & 0xFF)
+
+    def _count_signing(self, endpoint: str, before: tuple[int, int, int, int], after: tuple[int, int, int, int],
+                       now_ns: int) -> None:
+        c = self.counters
+        for name, b, a in zip(("unsigned_rejected", "bad_signature", "replayed", "stale_timestamp"), before, after,
+                              strict=True):
+            if a == b:
+                continue
+            total = getattr(c, name) + (a - b)
+            setattr(c, name, total)
+            key = f"{endpoint}:{name}"
+            seen = self._signing_seen.get(key, 0)
+            if total >= 2 * seen or seen == 0:  # the first one, then at every doubling: a flood stays quiet
+                self._signing_seen[key] = max(total, 1)
+                self._event(now_ns, "signing", f"{endpoint}: dropped {name.replace('_', ' ')} (total {total})")
 
     def _send(self, endpoint: str, msg: mavlink.MAVLink_message, now_ns: int) -> None:
         self._out.append((endpoint, self._link(endpoint).codec.encode(msg, now_ns)))
@@ -603,6 +688,41 @@ class Px4Mock:
         elif mid == M.MAVLINK_MSG_ID_TIMESYNC:
             if msg.tc1 == 0:
                 self._send(endpoint, self._link(endpoint).codec.mav.timesync_encode(now_ns, msg.ts1), now_ns)
+        elif mid == M.MAVLINK_MSG_ID_SETUP_SIGNING:
+            self._handle_setup_signing(msg, endpoint, now_ns)
+
+    def _handle_setup_signing(self, msg: Any, endpoint: str, now_ns: int) -> None:
+        """SETUP_SIGNING as PX4 takes it (module docstring). The codec already dropped an unsigned one while a
+        key is active: a message that gets here while signing is on was signed with the current key."""
+        if msg.target_system not in (0, self.config.sysid) or msg.target_component not in (0, self.config.compid):
+            return  # for someone else (PX4 never forwards SETUP_SIGNING)
+        key = bytes(int(b) & 0xFF for b in msg.secret_key)
+        initial = int(msg.initial_timestamp)
+        blank = initial == 0 and not any(key)
+        if self.armed:
+            self.counters.setup_signing_rejected += 1
+            self._event(now_ns, "signing", f"{endpoint}: SETUP_SIGNING rejected: armed")
+            self._statustext(M.MAV_SEVERITY_WARNING, "SETUP_SIGNING rejected while armed", now_ns)
+            return
+        if blank:
+            if self._signing is None:
+                self.counters.setup_signing_rejected += 1  # PX4: blank key while off stays off
+                self._event(now_ns, "signing", f"{endpoint}: SETUP_SIGNING with a blank key: signing stays off")
+                return
+            self._set_signing(None, None)
+            self.counters.setup_signing_accepted += 1
+            self._event(now_ns, "signing", f"{endpoint}: signing disabled by a signed SETUP_SIGNING")
+            return
+        template = self._signing if self._signing is not None else self.config.signing
+        base = replace(template, secret_key=key) if template is not None else SigningConfig(key)
+        self._set_signing(base, initial)
+        self.counters.setup_signing_accepted += 1
+        self._event(now_ns, "signing", f"{endpoint}: signing key set by SETUP_SIGNING (initial timestamp {initial})")
+
+    def _set_signing(self, signing: SigningConfig | None, initial_timestamp_10us: int | None) -> None:
+        self._signing = signing
+        for i, (name, link) in enumerate(self._links.items()):
+            link.codec.set_signing(self._link_signing(name, i), initial_timestamp_10us)
 
     def _param_target_ok(self, msg: Any) -> bool:
         return bool(

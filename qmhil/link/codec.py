@@ -372,6 +372,7 @@ class MavCodec:
             if msg is not None:
                 if verified:
                     msg._signed = True
+                    msg._link_id = frame[-13]
                 out.append(msg)
         return out
 
