@@ -115,7 +115,45 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("rest", nargs=argparse.REMAINDER)
     _add_log_commands(sub)
     _add_process_commands(sub)
+    _add_keys_commands(sub)
     return p
+
+
+# ---------------------------------------------------------------------------------------------- keys
+_DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "configs" / "transport.toml"
+
+
+def _add_keys_commands(sub: Any) -> None:
+    """``qmhil keys init [DIR]``: the team's MAVLink signing keys and Zenoh credentials (docs/security.md)."""
+    k = sub.add_parser("keys", help="MAVLink signing keys and Zenoh credentials of a team (docs/security.md)")
+    ksub = k.add_subparsers(dest="keys_command", required=True)
+    ki = ksub.add_parser("init", help="make (or complete) a team's keys; existing ones are kept unless --force")
+    ki.add_argument("dir", nargs="?", help="keys directory (default: the scenario's security.keys_dir, i.e. "
+                                           "$QMHIL_KEYS_DIR/<team> or ~/.config/qmhil/keys/<team>)")
+    ki.add_argument("--scenario", help="take the team name and vehicle count from this scenario "
+                                       "(default: configs/transport.toml, the `make sitl` run)")
+    ki.add_argument("--team", help="team name (overrides the scenario's)")
+    ki.add_argument("--vehicles", type=int, help="number of vehicles (overrides the scenario's)")
+    ki.add_argument("--force", action="store_true", help="replace existing keys and passwords")
+
+
+def _keys_main(args: argparse.Namespace) -> int:
+    from qmhil.security.keys import init_keys, keys_dir_for
+
+    team, n, keys_dir = args.team, args.vehicles, ""
+    if team is None or n is None or args.dir is None:
+        sc = load_scenario(args.scenario or _DEFAULT_SCENARIO)
+        team = team if team is not None else sc.team.name
+        n = n if n is not None else len(sc.vehicles)
+        keys_dir = sc.security.keys_dir
+    path = Path(args.dir).expanduser().absolute() if args.dir else keys_dir_for(keys_dir, team)
+    rep = init_keys(path, team, n, force=args.force)
+    print(f"qmhil keys: team {team!r}, {n} vehicles, in {rep.path}")
+    print(f"  created {len(rep.created)} secrets, kept {len(rep.kept)}, wrote {len(rep.written)} files"
+          + (f", tightened the mode of {len(rep.tightened)}" if rep.tightened else ""))
+    for what in rep.created:
+        print(f"  + {what}")
+    return 0
 
 
 # ---------------------------------------------------------------------------------------------- processes
@@ -266,6 +304,8 @@ def main(argv: list[str] | None = None) -> int:
             return int(bench.main(args.rest) or 0)
         if args.command in _PROCESS_COMMANDS:
             return _dispatch_process(args)
+        if args.command == "keys":
+            return _keys_main(args)
     except ConfigError as e:
         print(f"qmhil: config error: {e}", file=sys.stderr)
         return 2

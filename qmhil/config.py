@@ -13,6 +13,7 @@ Layout of a scenario file::
     [object] [environment] [behavior] [allocation] [agent] [autopilot] [estimator] [rates] [noise]
     [[faults]]        timed events (e.g. add 0.2 kg to the object at t = 1 s)
     [network]         every endpoint (Zenoh, MAVLink ports)
+    [security]        MAVLink signing, Zenoh authentication and access control (closed by default)
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ __all__ = [
     "NoiseConfig",
     "FaultConfig",
     "NetworkConfig",
+    "SecurityConfig",
     "TeamConfig",
     "Scenario",
     "load_scenario",
@@ -301,6 +303,23 @@ class NetworkConfig:
 
 
 @dataclass(frozen=True)
+class SecurityConfig:
+    """Closed by default (docs/security.md). The keys come from ``qmhil keys init`` (``qmhil sitl`` makes them on
+    first use)."""
+
+    signing: bool = True
+    """MAVLink 2 signing on every agent ↔ autopilot link (the vehicle's key; PX4's unsigned allow-list)."""
+    keys_dir: str = ""
+    """Directory of the team's keys; "" = ``$QMHIL_KEYS_DIR``, else ``~/.config/qmhil/keys/<team>``."""
+    zenoh_auth: bool = True
+    """Zenoh user/password authentication at the router and its access control per role and key expression
+    (every process a client of the router)."""
+    allow_unsigned_gcs_readonly: bool = True
+    """The autopilots' GCS link takes unsigned read-only traffic (parameter and message requests); arming,
+    disarming, mode changes and parameter writes need a signature there too. False: PX4's policy on every link."""
+
+
+@dataclass(frozen=True)
 class TeamConfig:
     name: str = "team"
     n_vehicles: int = _chk(3, lambda n: n >= 2, "an integer ≥ 2")
@@ -324,6 +343,7 @@ class Scenario:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     faults: tuple[FaultConfig, ...] = ()
     network: NetworkConfig = field(default_factory=NetworkConfig)
+    security: SecurityConfig = field(default_factory=SecurityConfig)
     source: str = ""  # the file it came from (filled by the loader)
 
 
@@ -375,6 +395,10 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>") -> Scenar
     for i, f in enumerate(sc.faults):
         if f.t_s > sc.duration_s:
             raise ConfigError(f"{source}: faults[{i}].t_s: expected ≤ duration_s ({sc.duration_s})")
+    if sc.security.zenoh_auth and sc.network.zenoh_mode == "peer":
+        raise ConfigError(f"{source}: network.zenoh_mode: 'peer' with security.zenoh_auth = true: peers' direct links "
+                          "bypass the router's authentication and access control (use 'client', or set "
+                          "security.zenoh_auth = false)")
     return dataclasses.replace(sc, source=source)
 
 

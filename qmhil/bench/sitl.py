@@ -86,12 +86,13 @@ def run(config: Path, duration_s: float = 3.0, speed: float = 1.0, out: Path | N
 
 
 def zenoh_put_get_us(sc: Any, endpoint: str, pings: int, period_s: float = 0.005) -> dict[str, Any]:
-    """One-way latency of a bare Zenoh put → subscriber callback between two peer sessions of ``sc``'s bus
-    config (found through the router at ``endpoint``), with the control topics' QoS; p50/p99 µs over
-    ``pings`` puts."""
+    """One-way latency of a bare Zenoh put → subscriber callback between two sessions of ``sc``'s bus config
+    (peers found through the router at ``endpoint``; with ``security.zenoh_auth``, clients of it, as the team's
+    children then are), with the control topics' QoS; p50/p99 µs over ``pings`` puts."""
     from qmhil.bus.session import Bus, BusConfig, qos_for
 
-    cfg = BusConfig.from_scenario(sc, mode="peer", endpoint=endpoint)
+    auth = sc.security.zenoh_auth  # then the team's clients go through the router: so does the reference
+    cfg = BusConfig.from_scenario(sc, mode="client" if auth else "peer", endpoint=endpoint, role="monitor")
     q = qos_for("vehicle/setpoint")
     got: list[float] = []
     arrived = threading.Event()

@@ -6,8 +6,10 @@ clients and peers connect to ``zenoh_router_endpoint``; a router listens on it. 
 companion computers): run ``qmhil router SCENARIO`` on the ground station with
 ``--set network.zenoh_router_endpoint="tcp/0.0.0.0:7447"``, and every other process with the router's
 address, e.g. ``--set network.zenoh_router_endpoint="tcp/192.168.1.10:7447"`` (client mode). TLS,
-user/password and ACLs are Zenoh's own config: pass a JSON5 file with ``ZENOH_CONFIG``; its settings
-are loaded first and ours (mode, endpoints, scouting) are applied on top. Peers (``zenoh_mode = "peer"``,
+user/password and ACLs are Zenoh's own config, loaded first from ``BusConfig.config_file`` (with
+``security.zenoh_auth``, the role's file from ``qmhil keys init``: the router's authentication and access
+control, or a client's user name and password; see :mod:`qmhil.security`) or else from the JSON5 file in
+``ZENOH_CONFIG``; ours (mode, endpoints, scouting) are applied on top. Peers (``zenoh_mode = "peer"``,
 what ``qmhil sitl`` runs its children as) also listen, on loopback when the router's endpoint is a loopback
 one (else on every interface), on a port of the OS's choosing: they find each other through the router
 (gossip over its links; multicast stays off) and then exchange data on direct links.
@@ -110,27 +112,40 @@ class BusConfig:
     lease_ms: int | None = None
     """``transport/link/tx/lease``: how fast a silent (frozen) peer is declared gone; Zenoh's default 10 s."""
     use_env_config: bool = True
-    """Start from the JSON5 file in ``ZENOH_CONFIG`` when set (TLS, auth, ACL)."""
+    """Start from the JSON5 file in ``ZENOH_CONFIG`` when set (TLS, auth, ACL) and ``config_file`` is not."""
+    config_file: str | None = None
+    """A JSON5 Zenoh config to start from (credentials, the router's authentication and access control)."""
 
     @classmethod
     def from_scenario(cls, sc: Scenario, *, mode: Mode | None = None, endpoint: str | None = None,
-                      lease_ms: int | None = None) -> BusConfig:
+                      lease_ms: int | None = None, role: str | None = None, index: int = 0) -> BusConfig:
+        """The session of process ``role`` (``index``: an agent's vehicle). With ``security.zenoh_auth``, its
+        credentials (the router: authentication and access control) from the team's keys; a session without a
+        role then has none (the router refuses it)."""
+        from qmhil.security.setup import zenoh_config_file
+
         net = sc.network
         m: Mode = mode or net.zenoh_mode
         ep = endpoint or net.zenoh_router_endpoint
+        who = "router" if m == "router" else role
+        conf = zenoh_config_file(sc, who, index) if who is not None else None
         if m == "router":
-            return cls(sc.team.name, "router", (), (ep,), lease_ms)
+            return cls(sc.team.name, "router", (), (ep,), lease_ms, config_file=conf)
         if m == "peer":  # peers reach each other directly (gossip through the router): listen where it is
             host = ep.partition("/")[2].rpartition(":")[0].strip("[]")
             local = host in ("127.0.0.1", "localhost", "::1")
-            return cls(sc.team.name, m, (ep,), (f"tcp/{'127.0.0.1' if local else '0.0.0.0'}:0",), lease_ms)
-        return cls(sc.team.name, m, (ep,), (), lease_ms)
+            return cls(sc.team.name, m, (ep,), (f"tcp/{'127.0.0.1' if local else '0.0.0.0'}:0",), lease_ms,
+                       config_file=conf)
+        return cls(sc.team.name, m, (ep,), (), lease_ms, config_file=conf)
 
 
 def zenoh_config(cfg: BusConfig) -> zenoh.Config:
     """A :class:`zenoh.Config` for ``cfg``: explicit endpoints, multicast scouting off."""
     env = os.environ.get("ZENOH_CONFIG")
-    conf = zenoh.Config.from_file(env) if (cfg.use_env_config and env) else zenoh.Config()
+    if cfg.config_file:
+        conf = zenoh.Config.from_file(cfg.config_file)
+    else:
+        conf = zenoh.Config.from_file(env) if (cfg.use_env_config and env) else zenoh.Config()
     conf.insert_json5("mode", json.dumps(cfg.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))

@@ -7,7 +7,8 @@ and feed the control law the same decoded MAVLink telemetry:
 * :data:`AGENT_TELEMETRY_HZ`: the SET_MESSAGE_INTERVAL requests — what the control law uses
   (ATTITUDE_QUATERNION for attitude and body rates, LOCAL_POSITION_NED for position and velocity),
   the state it watches (EXTENDED_SYS_STATE, ATTITUDE_TARGET) and nothing else;
-* :func:`agent_link`: the link of vehicle ``i`` (system id ``i + 1``, the autopilot's; component 191);
+* :func:`agent_link`: the link of vehicle ``i`` (system id ``i + 1``, the autopilot's; component 191),
+  signed with the vehicle's key when signing is on (both runners);
 * :func:`telemetry_fresh` and :func:`control_telemetry`: the freshness rule (attitude *and* position no
   older than a TTL on the shared clock) and the control law's :class:`~qmhil.control.qm_force.Telemetry`
   from the link's snapshot plus the arm's encoders (a companion-computer device, not MAVLink).
@@ -22,7 +23,7 @@ from numpy.typing import ArrayLike
 
 from qmhil._fastnew import fast_constructor
 from qmhil.control.qm_force import Telemetry
-from qmhil.link.codec import mavlink
+from qmhil.link.codec import SigningConfig, mavlink
 from qmhil.link.mavlink_link import AgentLink, AgentLinkConfig
 from qmhil.link.mavlink_link import Telemetry as LinkTelemetry
 
@@ -44,10 +45,11 @@ AGENT_TELEMETRY_HZ: tuple[tuple[int, float], ...] = (
 
 
 def agent_link(vehicle: int, telemetry_hz: tuple[tuple[int, float], ...] = AGENT_TELEMETRY_HZ,
-               tap: Callable[..., None] | None = None) -> AgentLink:
-    """The companion computer's link to autopilot ``vehicle`` (0-based); ``tap`` as :class:`AgentLink`'s."""
-    return AgentLink(AgentLinkConfig(sysid=vehicle + 1, target_sysid=vehicle + 1, telemetry_hz=dict(telemetry_hz)),
-                     tap=tap)
+               tap: Callable[..., None] | None = None, signing: SigningConfig | None = None) -> AgentLink:
+    """The companion computer's link to autopilot ``vehicle`` (0-based); ``tap`` as :class:`AgentLink`'s;
+    ``signing``: the vehicle's (:func:`qmhil.security.setup.agent_signing`), None for an unsigned link."""
+    return AgentLink(AgentLinkConfig(sysid=vehicle + 1, target_sysid=vehicle + 1, telemetry_hz=dict(telemetry_hz),
+                                     signing=signing), tap=tap)
 
 
 def telemetry_fresh(tel: LinkTelemetry, now_ns: int, ttl_s: float) -> bool:

@@ -94,4 +94,7 @@ def link_stats(link: AutopilotLink) -> dict[str, Any]:
         extra: dict[str, Any] = stats()
         return extra
     codec_stats = getattr(link, "codec_stats", None)
-    return {"bad_packets": codec_stats.bad_total} if codec_stats is not None else {}
+    if codec_stats is None:
+        return {}
+    return {"bad_packets": codec_stats.bad_total, "bad_packets_by_reason": dict(codec_stats.by_reason),
+            "signed_ok": codec_stats.signed_ok}

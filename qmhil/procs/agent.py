@@ -12,6 +12,10 @@ Clock: the shared clock of the device messages (SITL: the plant's). A tick is du
 that clock; it runs when an arm-state sample at or past the due time arrives (so the agent never
 outruns the plant, and a stopped plant stops the agent's heartbeats too).
 
+Security: the link to the autopilot is signed with the vehicle's key (``security.signing``): everything sent
+is signed, nothing unsigned is accepted, bad frames are counted (``bad_packets``) and dropped; the bus session
+uses agent ``I``'s credentials (``security.zenoh_auth``).
+
 Safety (DESIGN §6): every input must be fresh (its TTL on the shared clock) and valid, and the
 supervisor's liveliness token present (once seen). If not, the agent holds its last safe output
 (``control = "hold"``); after ``hold_before_land_s`` it asks the autopilot to land (``"land"``). It
@@ -46,6 +50,7 @@ from qmhil.procs.common import (
     stop_on_signals,
 )
 from qmhil.recording.mavlink import MavlinkBusTap, zenoh_put
+from qmhil.security.setup import agent_signing, wall_clock_offset_10us
 
 __all__ = ["AgentParams", "main"]
 
@@ -87,7 +92,11 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     role = f"agent {vehicle}"
     logic = AgentLogic(sc, vehicle)
     mav_tap = MavlinkBusTap(None, f"qmhil/{sc.team.name}", vehicle) if p.publish_mavlink else None
-    chosen_link = open_autopilot_link(autopilot_backend, agent_link(vehicle, p.telemetry_hz, tap=mav_tap))
+    if autopilot_backend == "mavsdk" and sc.security.signing:
+        raise ConfigError("--autopilot-backend mavsdk cannot sign MAVLink: set security.signing = false")
+    signing = agent_signing(sc, vehicle, wall_clock_offset_10us())  # the vehicle's key (signing on)
+    chosen_link = open_autopilot_link(autopilot_backend, agent_link(vehicle, p.telemetry_hz, tap=mav_tap,
+                                                                    signing=signing))
     period_ns = round(1e9 / sc.rates.agent_hz)
     sup_period_ns = round(1e9 / sc.rates.supervisor_hz)
     meter = LoopMeter(period_ns)
@@ -104,7 +113,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     counters = {"stale_inputs": 0, "ticks_wait": 0, "ticks_hold": 0, "udp_in": 0, "udp_out": 0, "land_requests": 0,
                 "reanswers": 0, "waited_same_instant": 0, "ran_without_same_instant": 0}
     try:
-        with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus, chosen_link as link:
+        with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint, role="agent", index=vehicle)) as bus, \
+                chosen_link as link:
             k = bus.keys
             if mav_tap is not None:
                 mav_tap.put = zenoh_put(bus.session)  # the link's MAVLink frames, per tick, for the recorder

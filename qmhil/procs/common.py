@@ -104,8 +104,10 @@ def _watch_parent(want: str) -> None:
     os._exit(0)
 
 
-def bus_config(sc: Scenario, mode: Mode | None = None, endpoint: str | None = None) -> BusConfig:
-    return BusConfig.from_scenario(sc, mode=mode, endpoint=endpoint)
+def bus_config(sc: Scenario, mode: Mode | None = None, endpoint: str | None = None, *, role: str | None = None,
+               index: int = 0) -> BusConfig:
+    """Process ``role``'s session (its credentials with ``security.zenoh_auth``)."""
+    return BusConfig.from_scenario(sc, mode=mode, endpoint=endpoint, role=role, index=index)
 
 
 def emit_stats(role: str, index: int, stats: dict[str, Any]) -> None:

@@ -226,7 +226,7 @@ def main(scenario: Scenario, *, speed: float = 1.0, duration_s: float | None = N
     with stop_on_signals() as stop:
         servers = [_listen(net.host, net.simulator_port_base + i) for i in range(n)]
         try:
-            with Bus(bus_config(sc, endpoint=endpoint)) as bus:
+            with Bus(bus_config(sc, endpoint=endpoint, role="plant")) as bus:
                 k = bus.keys
                 lag = {"agent": node_lag * round(1e9 / sc.rates.agent_hz),
                        "supervisor": node_lag * round(1e9 / sc.rates.supervisor_hz)}

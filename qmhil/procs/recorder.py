@@ -94,7 +94,7 @@ def main(scenario: Scenario, out: str | Path, *, endpoint: str | None = None, du
     counts: dict[str, int] = {"messages": 0, "invalid": 0, "alive_events": 0}
     st = _State(sc)
     with stop_on_signals() as stop, McapRecorder(path, recording_metadata(sc, duration_s)) as rec:
-        with Bus(bus_config(sc, endpoint=endpoint)) as bus:
+        with Bus(bus_config(sc, endpoint=endpoint, role="recorder")) as bus:
             keys = bus.keys
             bus.subscribe_raw(keys.all(), lambda key, data: inbox.put((key, data, time.time_ns())))
             bus.watch_liveliness(on_change=lambda key, alive: inbox.put((_ALIVE, json.dumps(

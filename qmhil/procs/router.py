@@ -16,7 +16,7 @@ __all__ = ["main"]
 
 
 def main(scenario: Scenario, *, endpoint: str | None = None, lease_ms: int | None = None) -> int:
-    cfg = bus_config(scenario, mode="router", endpoint=endpoint)
+    cfg = bus_config(scenario, mode="router", endpoint=endpoint, role="router")
     if lease_ms is not None:
         cfg = replace(cfg, lease_ms=lease_ms)
     with stop_on_signals() as stop, Bus(cfg) as bus:

@@ -39,7 +39,7 @@ def main(scenario: Scenario, *, endpoint: str | None = None) -> int:
     wake = threading.Event()
     lost_agents: list[tuple[int, int]] = []
     rc = 0
-    with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus:
+    with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint, role="supervisor")) as bus:
         k = bus.keys
         obj_in = bus.latest(k.object_state(), bm.ObjectState, on_update=lambda _m: wake.set())
         sp_out = [bus.publisher(k.setpoint(i), bm.VehicleSetpoint) for i in range(n)]

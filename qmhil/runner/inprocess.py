@@ -8,7 +8,8 @@ The nodes are the SITL team's, on the same wires, in memory instead of sockets:
   COMMAND_ACKs, SET_ATTITUDE_TARGET at the agent rate) and a PX4-personality
   :class:`~firmware_mocks.px4.Px4Mock` (the SITL mock's configuration, :func:`qmhil.sitl.px4_sitl.mock_config`,
   API link only). The agent's base attitude, rates, position and velocity are the link's decoded telemetry
-  (ATTITUDE_QUATERNION, LOCAL_POSITION_NED, with the same freshness rule as the SITL agent); its F/T sensor and
+  (ATTITUDE_QUATERNION, LOCAL_POSITION_NED, with the same freshness rule as the SITL agent); the link is signed
+  as in SITL (``security.signing``; see :func:`vehicle_wires`); its F/T sensor and
   arm encoders are companion-computer devices read from the plant's sensors (SITL serves the same on Zenoh);
 * plant ↔ autopilot i: PX4's simulator protocol as bytes — HIL_STATE_QUATERNION + HIL_SENSOR of the plant's
   vehicle sensors (:func:`qmhil.sitl.hil.hil_frames`, the SITL plant's encoder, with the wire's quantisation)
@@ -63,6 +64,7 @@ from qmhil.plant import Plant, PlantState, VehicleSensors, state_is_sane
 from qmhil.procs.common import ParamReadback
 from qmhil.recording.topics import RunTopics
 from qmhil.runner.metrics import MetricsAccumulator
+from qmhil.security.setup import INPROCESS_SIGNING_OFFSET_10US, agent_signing, autopilot_signing, inprocess_key
 from qmhil.sitl.hil import StreamFramer, hil_frames, motor_commands
 from qmhil.sitl.hil import load_kernel as load_hil_kernel
 from qmhil.sitl.px4_sitl import bench_trim, mock_config
@@ -133,15 +135,20 @@ class VehicleWires:
             "link_bad_packets": self.link.codec_stats.bad_total, "stale_telemetry_ticks": self.stale_ticks,
             "mock_nav_state": self.mock.nav_state.value, "mock_armed": self.mock.armed,
             "mock_failsafes": c.failsafes, "mock_setpoints_used": c.setpoints_used,
-            "mock_setpoints_rejected": c.setpoints_rejected,
+            "mock_setpoints_rejected": c.setpoints_rejected, "link_signed_ok": self.link.codec_stats.signed_ok,
+            "mock_signing_drops": c.unsigned_rejected + c.bad_signature + c.replayed + c.stale_timestamp,
         }  # fmt: skip
 
 
 def vehicle_wires(sc: Scenario, i: int, bench_rate_integrator: tuple[float, float, float] | None = None
                   ) -> VehicleWires:
-    """Agent link, mock autopilot (the SITL mock's configuration, no GCS link) and pipes of vehicle ``i``."""
-    mock = Px4Mock(mock_config(sc, i, bench_rate_integrator=bench_rate_integrator, gcs=False))
-    link = agent_link(i, AGENT_TELEMETRY_HZ)
+    """Agent link, mock autopilot (the SITL mock's configuration, no GCS link) and pipes of vehicle ``i``; with
+    ``security.signing``, both ends sign and verify as in SITL, with a key derived from the scenario and a fixed
+    signing epoch (:mod:`qmhil.security.setup`: deterministic, no key files)."""
+    key, offset = inprocess_key(sc, i), INPROCESS_SIGNING_OFFSET_10US
+    mock = Px4Mock(mock_config(sc, i, bench_rate_integrator=bench_rate_integrator, gcs=False,
+                               signing=autopilot_signing(sc, i, offset, key)))
+    link = agent_link(i, AGENT_TELEMETRY_HZ, signing=agent_signing(sc, i, offset, key))
     return VehicleWires(i, link, mock, LoopbackLink(link, mock, endpoint="api"), MavCodec(i + 1, _SIM_COMPID),
                         StreamFramer(MavCodec(i + 1, _SIM_COMPID, lean=True)))
 

@@ -13,10 +13,18 @@ recording's tail. Then ``DIR/summary.json`` (the ``qmhil run`` fields computed f
 ``sitl`` section with every process's exit code and loop statistics) is written, and printed without the
 per-process stats.
 
-Zenoh: the children run as *peers* (``network.zenoh_mode = "peer"``, listening on loopback): they find
-each other through the router and then exchange data on direct links, one hop instead of two through the
-router for every message (the lockstep round trips are the run's critical path). ``--set
-network.zenoh_mode=client`` keeps every child a client of the router (the multi-host layout).
+Security (``[security]``, docs/security.md): with signing or Zenoh authentication on (the default), the
+team's keys are made on first use (``qmhil keys init`` into ``security.keys_dir``, kept afterwards); every
+agent and mock autopilot loads its vehicle's signing key, the router its authentication and access-control
+config, every other child its role's credentials, and this process's display the ``monitor``'s.
+
+Zenoh: with ``security.zenoh_auth`` the children are *clients* of the router, which authenticates every
+session and enforces the access control: every message goes through it. Without authentication they run
+as *peers* (``network.zenoh_mode = "peer"``, listening on loopback): they find each other through the
+router and then exchange data on direct links, one hop instead of two for every message (the lockstep
+round trips are the run's critical path) — but a peer's direct links bypass the router's checks, which is
+why authentication rules peers out. ``--set network.zenoh_mode=client`` keeps every child a client
+without authentication too (the multi-host layout).
 
 Exit code: 0 when the run completed and every child exited 0; 1 when a child died early (its name,
 exit code and last stderr lines are printed) or the team never got going; 130 after Ctrl-C.
@@ -48,8 +56,9 @@ from rich.text import Text
 import qmhil
 from qmhil.bus import messages as bm
 from qmhil.bus.session import Bus, BusConfig
-from qmhil.config import Scenario
+from qmhil.config import ConfigError, Scenario
 from qmhil.procs.common import PARENT_ENV, STATS_PREFIX
+from qmhil.security.setup import ensure_keys
 from qmhil.sitl.summary import read_recording, summarize
 
 __all__ = ["PACE_TOLERANCE", "Child", "RunOutcome", "child_commands", "main", "pace_verdict"]
@@ -116,7 +125,7 @@ def child_commands(sc: Scenario, scenario_path: str, set_args: list[str], out_di
                    duration_s: float | None = None, autopilot_backend: str = "pymavlink") -> list[Child]:
     """The processes of a SITL run, in start order."""
     base = [python, "-m", "qmhil.cli"]
-    if not any(s.startswith("network.zenoh_mode=") for s in set_args):
+    if not sc.security.zenoh_auth and not any(s.startswith("network.zenoh_mode=") for s in set_args):
         set_args = [*set_args, "network.zenoh_mode=peer"]  # one host: direct peer links (module docstring)
     sets = [a for s in set_args for a in ("--set", s)]
     n = len(sc.vehicles)
@@ -147,7 +156,14 @@ def main(scenario: Scenario, *, set_args: list[str] | None = None, out: str | Pa
         raise ValueError("the scenario must come from a file (its children load it again)")
     if not speed > 0:
         raise ValueError("speed must be positive")
+    if autopilot_backend == "mavsdk" and sc.security.signing:
+        raise ConfigError("--autopilot-backend mavsdk: MAVSDK's offboard link cannot sign MAVLink here; set "
+                          "security.signing = false (--set security.signing=false) to fly it unsigned")
     duration = sc.duration_s if duration_s is None else float(duration_s)
+    made = ensure_keys(sc)
+    if made is not None and made.created and not quiet:
+        print(f"qmhil sitl: made the team's keys in {made.path} ({len(made.created)} new secrets; "
+              "kept for the next runs)", file=sys.stderr)
     out_dir = Path(out or f"runs/{sc.name}-sitl")
     (out_dir / "logs").mkdir(parents=True, exist_ok=True)
     mcap = out_dir / "run.mcap"
@@ -231,7 +247,7 @@ def _run(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, startu
         if time.monotonic() > deadline:
             return RunOutcome("failed", f"router did not listen on {host}:{port}", by_name["router"])
         time.sleep(0.05)
-    cfg = BusConfig.from_scenario(sc, mode="client")
+    cfg = BusConfig.from_scenario(sc, mode="client", role="monitor")
     with Bus(cfg) as bus:
         k = bus.keys
         alive = bus.watch_liveliness()

@@ -7,7 +7,9 @@ Like PX4 SITL instance ``i``: a TCP *client* of the simulator on ``network.simul
 So a real PX4 SITL binary is a drop-in replacement for this process.
 
 The mock's clock is the simulator's: it advances with every HIL_SENSOR, and MAVLink datagrams are
-handed to the mock stamped with the newest simulator time. System id ``i + 1``, component 1.
+handed to the mock stamped with the newest simulator time. System id ``i + 1``, component 1. With
+``security.signing`` it loads vehicle ``i``'s key from the team's keys (PX4 reads its SD card's) and
+enforces PX4's signing policy; its stats line counts what it dropped.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ from typing import TYPE_CHECKING, Any
 
 from firmware_mocks.px4 import Px4Mock, Px4MockConfig
 from qmhil.config import ConfigError, Scenario, load_scenario
+from qmhil.link.codec import SigningConfig
 from qmhil.nodes.autopilot import autopilot_params, hover_trim_integrator
 from qmhil.procs.common import emit_stats, log, stop_on_signals
+from qmhil.security.setup import autopilot_signing, wall_clock_offset_10us
 
 if TYPE_CHECKING:
     from qmhil.plant import Plant, PlantState
@@ -35,20 +39,25 @@ _GCS_LOCAL_BASE = 18570
 
 
 def mock_config(sc: Scenario, instance: int, *,
-                bench_rate_integrator: tuple[float, float, float] | None = None, gcs: bool = True) -> Px4MockConfig:
+                bench_rate_integrator: tuple[float, float, float] | None = None, gcs: bool = True,
+                signing: SigningConfig | None = None) -> Px4MockConfig:
     """The mock for vehicle ``instance``: gains and geometry from the scenario, failsafe parameters set;
     ``bench_rate_integrator`` as :class:`~firmware_mocks.px4.Px4MockConfig`'s (see :func:`bench_trim`).
-    MAVLink links ``api`` and (if ``gcs``) ``gcs``: without a GCS link the mock composes no GCS telemetry."""
+    MAVLink links ``api`` and (if ``gcs``) ``gcs``: without a GCS link the mock composes no GCS telemetry.
+    ``signing``: the vehicle's key (:func:`qmhil.security.setup.autopilot_signing`; None: unsigned); the GCS
+    link takes unsigned read-only traffic if ``security.allow_unsigned_gcs_readonly``."""
     v = sc.vehicles[instance]
     mass = v.base_mass_kg + sum(link.mass_kg for link in v.links)
     params: dict[str, float | int] = {
         "COM_OF_LOSS_T": sc.autopilot.com_of_loss_t_s,
         "COM_OBL_RC_ACT": sc.autopilot.com_obl_rc_act,
     }
+    readonly = ("gcs",) if sc.security.allow_unsigned_gcs_readonly else ()
     return Px4MockConfig(sysid=instance + 1, compid=1, controller=autopilot_params(sc, instance),
                          control_rate_hz=sc.rates.autopilot_hz, mass_kg=mass, params=params,
                          endpoints=("api", "gcs") if gcs else ("api",),
-                         bench_rate_integrator=bench_rate_integrator)  # fmt: skip
+                         bench_rate_integrator=bench_rate_integrator, signing=signing,
+                         unsigned_readonly_endpoints=readonly)  # fmt: skip
 
 
 def bench_trim(sc: Scenario, instance: int, plant: Plant | None = None, ps: PlantState | None = None
@@ -86,8 +95,9 @@ def main(scenario: Scenario, instance: int, *, gcs: bool = False,
         raise ConfigError(f"--instance {instance}: the scenario has {len(sc.vehicles)} vehicles")
     net = sc.network
     name = f"px4-mock {instance}"
+    signing = autopilot_signing(sc, instance, wall_clock_offset_10us())  # the vehicle's key, as PX4's SD card
     trim = bench_rate_integrator if bench_rate_integrator is not None else bench_trim(sc, instance)
-    mock = Px4Mock(mock_config(sc, instance, bench_rate_integrator=trim, gcs=gcs))
+    mock = Px4Mock(mock_config(sc, instance, bench_rate_integrator=trim, gcs=gcs, signing=signing))
     api = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     api.bind((net.host, net.mavlink_autopilot_port_base + instance))
     api.setblocking(False)
@@ -117,6 +127,8 @@ def main(scenario: Scenario, instance: int, *, gcs: bool = False,
         "setpoints_accepted": c.setpoints_accepted, "setpoints_used": c.setpoints_used,
         "setpoints_rejected": c.setpoints_rejected, "control_steps": c.control_steps,
         "bad_packets": {k: v.bad_total for k, v in mock.codec_stats.items()},
+        "signing": mock.signing_active, "unsigned_rejected": c.unsigned_rejected, "bad_signature": c.bad_signature,
+        "replayed": c.replayed, "stale_timestamp": c.stale_timestamp, "commands": c.commands,
     }  # fmt: skip
     emit_stats("px4-mock", instance, stats)
     return rc

@@ -19,7 +19,7 @@ def test_router_process_relays_and_stops_on_sigint() -> None:
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     proc = subprocess.Popen(
         [sys.executable, "-m", "qmhil.cli", "router", str(ROOT / "configs/transport.toml"),
-         "--set", f"network.zenoh_router_endpoint={ep}"],
+         "--set", f"network.zenoh_router_endpoint={ep}", "--set", "security.zenoh_auth=false"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=project_env(), start_new_session=True,
     )  # fmt: skip
     try:

@@ -124,7 +124,8 @@ def test_teams_are_isolated(router: tuple[Bus, str]) -> None:
 
 def test_peers_listen_on_loopback_and_link_directly(router: tuple[Bus, str]) -> None:
     _, endpoint = router
-    sc = load_scenario(TRANSPORT, {"network.zenoh_router_endpoint": endpoint, "network.zenoh_mode": "peer"})
+    sc = load_scenario(TRANSPORT, {"network.zenoh_router_endpoint": endpoint, "network.zenoh_mode": "peer",
+                                   "security.zenoh_auth": False})  # peers only without authentication
     cfg = BusConfig.from_scenario(sc)
     assert cfg.mode == "peer" and cfg.connect == (endpoint,) and cfg.listen == ("tcp/127.0.0.1:0",)
     remote = BusConfig.from_scenario(sc, endpoint="tcp/192.168.1.10:7447")

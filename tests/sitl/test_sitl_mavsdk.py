@@ -26,7 +26,9 @@ DURATION_S = 3.0
 
 
 def _run(out: Path, backend: str) -> tuple[int, str, dict[str, Any]]:
-    proc = start_sitl(out, DURATION_S, loopback_overrides(), "--autopilot-backend", backend)
+    # MAVSDK's link cannot sign here: both runs unsigned, so that they compare like with like
+    sets = [*loopback_overrides(), "security.signing=false"]
+    proc = start_sitl(out, DURATION_S, sets, "--autopilot-backend", backend)
     try:
         _, err = proc.communicate(timeout=900)
     finally:
