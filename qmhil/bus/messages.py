@@ -150,11 +150,13 @@ class VehicleSetpoint(BusMessage, frozen=True, kw_only=True):
         )  # fmt: skip
 
     def to_command(self) -> VehicleCommand:
+        """The command the agent acts on, stamped with this message's ``t_ns`` and ``seq`` (its input gate checks
+        both)."""
         from qmhil.nodes.supervisor import VehicleCommand
 
         a = _arr
         return VehicleCommand(a(self.f_e_d_W), a(self.p_o_W), a(self.v_o_W), a(self.a_o_W), float(self.yaw_d_rad),
-                              a(self.n_W), a(self.p_ref_W), a(self.v_ref_W))  # fmt: skip
+                              a(self.n_W), a(self.p_ref_W), a(self.v_ref_W), self.t_ns, self.seq)  # fmt: skip
 
 
 class AgentTiming(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

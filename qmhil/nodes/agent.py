@@ -3,6 +3,11 @@
 Transport-free: inputs are the vehicle's telemetry, its F/T reading and the latest supervisor command;
 outputs are the attitude + thrust setpoint for the autopilot and the arm's joint torques. A missing,
 stale or non-finite input never reaches an actuator: the agent then holds its last safe output.
+
+Every supervisor command passes the input gate first (:mod:`qmhil.nodes.gate`: stale, ``seq`` going back,
+beyond the vehicle's force, a jump no redistribution explains, a contact point far from the end-effector).
+A rejected command is counted (``AgentState.gate``) and the agent acts on the last accepted one while that
+is fresh; without one it holds its last output (``AgentOutput.held``).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from qmhil.control.qm_force import (
     Telemetry,
 )
 from qmhil.estimation import KalmanForceEstimator, KalmanForceParams, LowPassForceEstimator
+from qmhil.nodes.gate import GateParams, GateState, SetpointGate
 from qmhil.nodes.supervisor import VehicleCommand
 
 __all__ = ["AgentLogic", "AgentState", "AgentOutput"]
@@ -38,6 +44,9 @@ class AgentState:
     baseline: Any  # the paper's LPF on the same measurements (a shadow, for comparison only)
     last: ControllerOutput | None
     rejected_inputs: int = 0
+    """Ticks held on invalid telemetry or a non-finite output (the gate counts the commands it rejects)."""
+    gate: GateState = GateState()
+    """The input gate's state: last accepted command, rejections by reason."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +57,8 @@ class AgentOutput:
     f_hat_W: Arr
     f_lpf_W: Arr
     ctrl: ControllerOutput
+    held: bool = False
+    """The last output held: no usable input this tick (a stale, invalid or gated-out command)."""
 
 
 class AgentLogic:
@@ -61,6 +72,8 @@ class AgentLogic:
                                                          dt_nominal_s=self.dt_s))
         self.lpf = LowPassForceEstimator(e.lpf_T_s)
         self.primary = self.kf if e.kind == "kf" else self.lpf
+        self.gate = SetpointGate(GateParams.from_scenario(sc, index))
+        self._n_tel = 13 + 2 * self.controller.n_arm  # the telemetry part of the controller's input vector
 
     def init_state(self, tm: Telemetry, cmd: VehicleCommand) -> AgentState:
         ctrl = self.controller.init_state(tm, cmd.f_e_d_W)
@@ -73,9 +86,18 @@ class AgentLogic:
     def step(self, st: AgentState, tm: Telemetry, ft_S: Arr, cmd: VehicleCommand) -> tuple[AgentState, AgentOutput]:
         c = self.controller
         x = c.input_vector(tm, cmd)
-        if not (bool(np.isfinite(x).all()) and math.isfinite(cmd.yaw_d_rad)):
+        if not bool(np.isfinite(x[: self._n_tel]).all()):  # telemetry (the command is the gate's)
             return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
         c.kinematics(x)
+        # the input gate (qmhil/nodes/gate.py): the command to act on, the held last accepted one, or none
+        gate, use = self.gate.step(st.gate, cmd, tm.t_ns, c.qm.data.oMf[c.qm.ee_frame].translation)
+        st = _with_gate(st, gate)
+        if use is None:  # counted by the gate
+            return st, self._hold(st)
+        if use is not cmd:
+            cmd, x = use, c.input_vector(tm, use)
+        if not (bool(np.isfinite(x).all()) and math.isfinite(cmd.yaw_d_rad)):
+            return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
         # the F/T reading in the world frame (the end-effector's rotation at this state)
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = c.R_ee.tolist()
         s0, s1, s2 = np.asarray(ft_S, dtype=float).reshape(3).tolist()
@@ -97,14 +119,20 @@ class AgentLogic:
         ctrl, out, valid = c.tick(st.ctrl, x, float(cmd.yaw_d_rad), f, fdot)
         if not valid:  # a NaN never reaches an actuator
             return dataclasses.replace(st, rejected_inputs=st.rejected_inputs + 1), self._hold(st)
-        new = _new_agent_state(ctrl, est, base, out, st.rejected_inputs)
-        return new, _new_agent_output(out.q_d_WB, out.thrust_norm, out.joint_torque_Nm, f_hat, f_lpf, out)
+        new = _new_agent_state(ctrl, est, base, out, st.rejected_inputs, st.gate)
+        return new, _new_agent_output(out.q_d_WB, out.thrust_norm, out.joint_torque_Nm, f_hat, f_lpf, out, False)
 
     def _hold(self, st: AgentState) -> AgentOutput:
         last = st.last
         if last is None:
             raise RuntimeError("agent has no safe output yet")  # only before the first valid tick
-        return AgentOutput(last.q_d_WB, last.thrust_norm, last.joint_torque_Nm, np.zeros(3), np.zeros(3), last)
+        return AgentOutput(last.q_d_WB, last.thrust_norm, last.joint_torque_Nm, np.zeros(3), np.zeros(3), last,
+                           held=True)
+
+
+def _with_gate(st: AgentState, gate: GateState) -> AgentState:
+    """``st`` with the gate's new state (the per-tick path: no dataclasses.replace)."""
+    return _new_agent_state(st.ctrl, st.est, st.baseline, st.last, st.rejected_inputs, gate)
 
 
 

@@ -55,6 +55,10 @@ class VehicleCommand:
     n_W: Arr  # inward contact normal
     p_ref_W: Arr  # contact point at the object's reference pose
     v_ref_W: Arr
+    t_ns: int | None = None
+    """Stamp of the object state it was computed from (shared clock); None: handed over directly, unstamped."""
+    seq: int | None = None
+    """The publisher's sequence number (the bus's), for the agent's input gate (qmhil/nodes/gate.py)."""
 
 
 @dataclass(frozen=True)

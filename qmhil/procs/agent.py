@@ -17,9 +17,11 @@ is signed, nothing unsigned is accepted, bad frames are counted (``bad_packets``
 uses agent ``I``'s credentials (``security.zenoh_auth``).
 
 Safety (DESIGN §6): every input must be fresh (its TTL on the shared clock) and valid, and the
-supervisor's liveliness token present (once seen). If not, the agent holds its last safe output
-(``control = "hold"``); after ``hold_before_land_s`` it asks the autopilot to land (``"land"``). It
-never re-enters offboard on its own (the link goes LOST).
+supervisor's liveliness token present (once seen); the setpoint goes through the agent's input gate
+(:mod:`qmhil.nodes.gate`, staleness included), which counts what it rejects (``gate_rejected`` in the
+stats) and holds the last accepted setpoint while that one is fresh. Without a usable input the agent
+holds its last safe output (``control = "hold"``); after ``hold_before_land_s`` it asks the autopilot to
+land (``"land"``). It never re-enters offboard on its own (the link goes LOST).
 """
 
 from __future__ import annotations
@@ -204,7 +206,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                 if (read_back := readback.tick(link, now)) is not None:
                     params_out.put(read_back)
                 tel = link.telemetry(now)
-                sp, ft, arm = sp_in.get(now), ft_in.get(now), arm_in.get(now)
+                # the newest setpoint whatever its age: the input gate (qmhil/nodes/gate.py) judges its staleness
+                sp, ft, arm = sp_in.peek(), ft_in.get(now), arm_in.get(now)
                 if sup_watch.is_alive("supervisor"):
                     sup_seen = True
                 elif sup_seen:
@@ -220,8 +223,12 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                         if state is None:
                             state = logic.init_state(tm, cmd)
                         state, out = logic.step(state, tm, np.asarray(ft.f_S), cmd)
-                        control, last_active_ns, land_requested = "active", now, False
-                        f_d = sp.f_e_d_W
+                        if out.held:  # no command to act on (stale, or gated out with none fresh to hold)
+                            ok = False
+                        else:
+                            control, last_active_ns, land_requested = "active", now, False
+                            if state.gate.last is not None:
+                                f_d = vec(state.gate.last.f_e_d_W)
                     except RuntimeError:  # no safe output yet (first inputs unusable)
                         ok = False
                 if not ok:
@@ -268,6 +275,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     emit_stats("agent", vehicle, {
         "loop": meter.as_dict(), "link_state": link.state.value, "link_error": link.last_error,
         "setpoints_sent": link.setpoints_sent, "setpoints_refused": link.setpoints_refused,
+        "gate_accepted": state.gate.accepted if state is not None else 0,
+        "gate_rejected": state.gate.counts() if state is not None else {},
         **link_stats(link), **counters,
         **({"mavlink_frames": mav_tap.sent, "mavlink_batches": mav_tap.batches} if mav_tap is not None else {}),
     })  # fmt: skip
@@ -303,7 +312,8 @@ def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float],
     return bm.AgentStatus(
         t_ns=now, vehicle=i, control=control, link_state=link.state.value, mode=tel.mode, armed=bool(tel.armed),
         offboard=bool(tel.offboard), link_healthy=bool(tel.link_healthy),
-        rejected_inputs=state.rejected_inputs if state is not None else 0, stale_inputs=counters["stale_inputs"],
+        rejected_inputs=state.rejected_inputs + state.gate.rejected_total if state is not None else 0,
+        stale_inputs=counters["stale_inputs"],
         setpoints_sent=link.setpoints_sent, setpoints_refused=link.setpoints_refused, bad_packets=tel.bad_packets,
         timesync_rtt_ns=tel.timesync_rtt_ns, loop=meter.stats(), timing=timing, **extra,
     )  # fmt: skip

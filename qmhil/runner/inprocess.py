@@ -43,6 +43,7 @@ the release; the pre-roll's link and wall time are in ``run/end``. Deterministic
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -208,6 +209,7 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     wall0 = time.perf_counter()
     last_progress = 0
     commands: list[VehicleCommand] = cmds
+    sup_seq = 0
     diverged_at: float | None = None
     for k in range(steps):
         t_ns = k * dt_ns
@@ -222,6 +224,8 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
             t0 = time.perf_counter_ns()
             sup_state, commands, alloc, ref, wrench = sup.step(sup_state, t_ns * 1e-9, obj)
             solve_us = (time.perf_counter_ns() - t0) * 1e-3
+            sup_seq += 1  # stamped as the bus stamps them (link clock, per-publisher seq): the agents' gate checks both
+            commands = [_stamp(c, t_link, sup_seq) for c in commands]
             topics.supervisor(t_ns, ps, ref, alloc, wrench, solve_us, sup_state.behavior.m_hat)
         if due_ag:
             topics.contacts(t_ns, ps)
@@ -262,7 +266,13 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
     topics.end(ps.t_ns, duration_s=reached_s, wall_s=wall, steps=steps, preroll_s=preroll_ns * 1e-9,
                preroll_wall_s=preroll_wall)
     summary = metrics.summary()
-    return RunResult(summary, ps, [w.stats() for w in wires], diverged_at, readback)
+    links = [w.stats() | {"gate_rejected": st.gate.counts() if st is not None else {}}
+             for w, st in zip(wires, ag_states, strict=True)]
+    return RunResult(summary, ps, links, diverged_at, readback)
+
+
+def _stamp(c: VehicleCommand, t_ns: int, seq: int) -> VehicleCommand:
+    return dataclasses.replace(c, t_ns=t_ns, seq=seq)
 
 
 def _preroll(wires: list[VehicleWires], agents: list[AgentLogic], sensors0: list[VehicleSensors],
