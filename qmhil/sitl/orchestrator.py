@@ -443,7 +443,7 @@ def _summary(sc: Scenario, kids: list[Child], out_dir: Path, duration: float, sp
             "wall_s": round(wall_s, 3), "processes_started": sum(1 for c in kids if c.popen is not None),
             "pace": pace_verdict(speed, metrics.get("realtime_factor")),
             "recording": recording, "loops": _loops(processes), "latency_us": _latency(processes),
-            "processes": processes,
+            "security": _security(sc, processes), "processes": processes,
         },
     }  # fmt: skip
 
@@ -458,6 +458,23 @@ def pace_verdict(speed: float, realtime_factor: float | None) -> dict[str, Any]:
     team slows the whole world down instead of dropping ticks."""
     kept = realtime_factor is not None and realtime_factor >= PACE_TOLERANCE * speed
     return {"requested_speed": speed, "achieved_speed": realtime_factor, "kept": kept}
+
+
+def _security(sc: Scenario, processes: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """What was on (``[security]``) and what it stopped: the autopilots' signing drops and the agents' gate
+    rejections, per process (docs/security.md)."""
+    from qmhil.security.setup import keys_dir
+
+    s = sc.security
+    drops: dict[str, Any] = {}
+    for name, p in processes.items():
+        st = p.get("stats") or {}
+        if name.startswith("px4-mock"):
+            drops[name] = {k: st.get(k) for k in ("unsigned_rejected", "bad_signature", "replayed", "stale_timestamp")}
+        elif name.startswith("agent"):
+            drops[name] = {"gate_rejected": st.get("gate_rejected"), "bad_packets": st.get("bad_packets")}
+    return {"signing": s.signing, "zenoh_auth": s.zenoh_auth, "allow_unsigned_gcs_readonly":
+            s.allow_unsigned_gcs_readonly, "keys_dir": str(keys_dir(sc)), "rejected": drops}
 
 
 def _latency(processes: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:

@@ -61,3 +61,19 @@ def test_signing_configs_of_both_ends(tmp_path: Path) -> None:
     off = load_scenario(TRANSPORT, {"security.signing": False})
     assert agent_signing(off, 1, 0) is None and autopilot_signing(off, 1, 0) is None
     assert inprocess_key(sc, 0) == inprocess_key(sc, 0) != inprocess_key(sc, 1)
+
+
+def test_inprocess_links_are_signed_and_the_run_is_the_same() -> None:
+    from qmhil.runner.inprocess import run_scenario, vehicle_wires
+
+    on = load_scenario(TRANSPORT)
+    off = load_scenario(TRANSPORT, {"security.signing": False})
+    w = vehicle_wires(on, 0)
+    assert w.link.codec.signing_enabled and w.mock.signing_active
+    assert not vehicle_wires(off, 0).link.codec.signing_enabled
+    a, b = run_scenario(on, duration_s=0.3), run_scenario(off, duration_s=0.3)
+    assert all(link["link_signed_ok"] > 0 and link["mock_signing_drops"] == 0 for link in a.links)
+    assert all(link["link_signed_ok"] == 0 for link in b.links)
+    drop = {"realtime_factor", "allocation_solve_us_p50", "allocation_solve_us_p99"}  # wall-clock timings
+    assert {k: v for k, v in a.summary.items() if k not in drop} == {k: v for k, v in b.summary.items()
+                                                                      if k not in drop}

@@ -182,4 +182,7 @@ def test_unsigned_disarms_are_dropped_and_counted(trial: tuple[int, str, Path, S
     assert mock["unsigned_rejected"] == 3 and mock["armed"] is True and mock["failsafes"] == 0
     for i in (0, 2):
         assert _stats(out, f"px4-mock-{i}")["unsigned_rejected"] == 0
+    sec = json.loads((out / "summary.json").read_text())["sitl"]["security"]
+    assert sec["signing"] and sec["zenoh_auth"]
+    assert sec["rejected"][f"px4-mock-{VEHICLE}"]["unsigned_rejected"] == 3
     assert os.environ.get("QMHIL_KEYS_DIR")  # the run used the test session's keys, not ~/.config
