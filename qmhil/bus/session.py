@@ -10,9 +10,11 @@ user/password and ACLs are Zenoh's own config, loaded first from ``BusConfig.con
 ``security.zenoh_auth``, the role's file from ``qmhil keys init``: the router's authentication and access
 control, or a client's user name and password; see :mod:`qmhil.security`) or else from the JSON5 file in
 ``ZENOH_CONFIG``; ours (mode, endpoints, scouting) are applied on top. Peers (``zenoh_mode = "peer"``,
-what ``qmhil sitl`` runs its children as) also listen, on loopback when the router's endpoint is a loopback
-one (else on every interface), on a port of the OS's choosing: they find each other through the router
-(gossip over its links; multicast stays off) and then exchange data on direct links.
+what ``qmhil sitl`` runs its children as when ``security.zenoh_auth`` is off) also listen, on loopback
+when the router's endpoint is a loopback one (else on every interface), on a port of the OS's choosing:
+they find each other through the router (gossip over its links; multicast stays off) and then exchange
+data on direct links (which bypass the router's authentication and access control: hence clients only
+with ``security.zenoh_auth``).
 
 QoS (:func:`qos_for`): control topics (object state, setpoints, F/T, arm state and commands) are
 ``express``, :attr:`zenoh.Priority.REAL_TIME`, :attr:`zenoh.CongestionControl.DROP`; status and
