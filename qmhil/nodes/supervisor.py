@@ -59,6 +59,10 @@ class VehicleCommand:
     mode: str = "grasp"
     """``grasp``: force control at the contact; ``free``: no contact, the end-effector tracks ``p_ref_W`` /
     ``v_ref_W`` (backing off, landing); ``idle``: landed, motors idle."""
+    t_ns: int | None = None
+    """Stamp of the object state it was computed from (shared clock); None: handed over directly, unstamped."""
+    seq: int | None = None
+    """The publisher's sequence number (the bus's), for the agent's input gate (qmhil/nodes/gate.py)."""
 
 
 @dataclass(frozen=True)

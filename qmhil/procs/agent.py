@@ -12,10 +12,16 @@ Clock: the shared clock of the device messages (SITL: the plant's). A tick is du
 that clock; it runs when an arm-state sample at or past the due time arrives (so the agent never
 outruns the plant, and a stopped plant stops the agent's heartbeats too).
 
+Security: the link to the autopilot is signed with the vehicle's key (``security.signing``): everything sent
+is signed, nothing unsigned is accepted, bad frames are counted (``bad_packets``) and dropped; the bus session
+uses agent ``I``'s credentials (``security.zenoh_auth``).
+
 Safety (DESIGN §6): every input must be fresh (its TTL on the shared clock) and valid, and the
-supervisor's liveliness token present (once seen). If not, the agent holds its last safe output
-(``control = "hold"``); after ``hold_before_land_s`` it asks the autopilot to land (``"land"``). It
-never re-enters offboard on its own (the link goes LOST).
+supervisor's liveliness token present (once seen); the setpoint goes through the agent's input gate
+(:mod:`qmhil.nodes.gate`, staleness included), which counts what it rejects (``gate_rejected`` in the
+stats) and holds the last accepted setpoint while that one is fresh. Without a usable input the agent
+holds its last safe output (``control = "hold"``); after ``hold_before_land_s`` it asks the autopilot to
+land (``"land"``). It never re-enters offboard on its own (the link goes LOST).
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ from qmhil.procs.common import (
     stop_on_signals,
 )
 from qmhil.recording.mavlink import MavlinkBusTap, zenoh_put
+from qmhil.security.setup import agent_signing, wall_clock_offset_10us
 
 __all__ = ["AgentParams", "main"]
 
@@ -87,7 +94,11 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     role = f"agent {vehicle}"
     logic = AgentLogic(sc, vehicle)
     mav_tap = MavlinkBusTap(None, f"qmhil/{sc.team.name}", vehicle) if p.publish_mavlink else None
-    chosen_link = open_autopilot_link(autopilot_backend, agent_link(vehicle, p.telemetry_hz, tap=mav_tap))
+    if autopilot_backend == "mavsdk" and sc.security.signing:
+        raise ConfigError("--autopilot-backend mavsdk cannot sign MAVLink: set security.signing = false")
+    signing = agent_signing(sc, vehicle, wall_clock_offset_10us())  # the vehicle's key (signing on)
+    chosen_link = open_autopilot_link(autopilot_backend, agent_link(vehicle, p.telemetry_hz, tap=mav_tap,
+                                                                    signing=signing))
     period_ns = round(1e9 / sc.rates.agent_hz)
     sup_period_ns = round(1e9 / sc.rates.supervisor_hz)
     meter = LoopMeter(period_ns)
@@ -104,7 +115,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     counters = {"stale_inputs": 0, "ticks_wait": 0, "ticks_hold": 0, "udp_in": 0, "udp_out": 0, "land_requests": 0,
                 "reanswers": 0, "waited_same_instant": 0, "ran_without_same_instant": 0}
     try:
-        with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint)) as bus, chosen_link as link:
+        with stop_on_signals() as stop, Bus(bus_config(sc, endpoint=endpoint, role="agent", index=vehicle)) as bus, \
+                chosen_link as link:
             k = bus.keys
             if mav_tap is not None:
                 mav_tap.put = zenoh_put(bus.session)  # the link's MAVLink frames, per tick, for the recorder
@@ -194,7 +206,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                 if (read_back := readback.tick(link, now)) is not None:
                     params_out.put(read_back)
                 tel = link.telemetry(now)
-                sp, ft, arm = sp_in.get(now), ft_in.get(now), arm_in.get(now)
+                # the newest setpoint whatever its age: the input gate (qmhil/nodes/gate.py) judges its staleness
+                sp, ft, arm = sp_in.peek(), ft_in.get(now), arm_in.get(now)
                 if sup_watch.is_alive("supervisor"):
                     sup_seen = True
                 elif sup_seen:
@@ -210,8 +223,12 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
                         if state is None:
                             state = logic.init_state(tm, cmd)
                         state, out = logic.step(state, tm, np.asarray(ft.f_S), cmd)
-                        control, last_active_ns, land_requested = "active", now, False
-                        f_d = sp.f_e_d_W
+                        if out.held:  # no command to act on (stale, or gated out with none fresh to hold)
+                            ok = False
+                        else:
+                            control, last_active_ns, land_requested = "active", now, False
+                            if state.gate.last is not None:
+                                f_d = vec(state.gate.last.f_e_d_W)
                     except RuntimeError:  # no safe output yet (first inputs unusable)
                         ok = False
                 if not ok:
@@ -258,6 +275,8 @@ def main(scenario: Scenario, vehicle: int, *, endpoint: str | None = None, param
     emit_stats("agent", vehicle, {
         "loop": meter.as_dict(), "link_state": link.state.value, "link_error": link.last_error,
         "setpoints_sent": link.setpoints_sent, "setpoints_refused": link.setpoints_refused,
+        "gate_accepted": state.gate.accepted if state is not None else 0,
+        "gate_rejected": state.gate.counts() if state is not None else {},
         **link_stats(link), **counters,
         **({"mavlink_frames": mav_tap.sent, "mavlink_batches": mav_tap.batches} if mav_tap is not None else {}),
     })  # fmt: skip
@@ -293,7 +312,8 @@ def _status(i: int, now: int, control: Control, f_d: tuple[float, float, float],
     return bm.AgentStatus(
         t_ns=now, vehicle=i, control=control, link_state=link.state.value, mode=tel.mode, armed=bool(tel.armed),
         offboard=bool(tel.offboard), link_healthy=bool(tel.link_healthy),
-        rejected_inputs=state.rejected_inputs if state is not None else 0, stale_inputs=counters["stale_inputs"],
+        rejected_inputs=state.rejected_inputs + state.gate.rejected_total if state is not None else 0,
+        stale_inputs=counters["stale_inputs"],
         setpoints_sent=link.setpoints_sent, setpoints_refused=link.setpoints_refused, bad_packets=tel.bad_packets,
         timesync_rtt_ns=tel.timesync_rtt_ns, loop=meter.stats(), timing=timing, **extra,
     )  # fmt: skip
