@@ -159,7 +159,7 @@ class VehicleSetpoint(BusMessage, frozen=True, kw_only=True):
 
         a = _arr
         return VehicleCommand(a(self.f_e_d_W), a(self.p_o_W), a(self.v_o_W), a(self.a_o_W), float(self.yaw_d_rad),
-                              a(self.n_W), a(self.p_ref_W), a(self.v_ref_W), self.mode, self.t_ns, self.seq)
+                              a(self.n_W), a(self.p_ref_W), a(self.v_ref_W), self.t_ns, self.seq, self.mode)
 
 
 class AgentTiming(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -56,13 +56,13 @@ class VehicleCommand:
     n_W: Arr  # inward contact normal
     p_ref_W: Arr  # contact point at the object's reference pose
     v_ref_W: Arr
-    mode: str = "grasp"
-    """``grasp``: force control at the contact; ``free``: no contact, the end-effector tracks ``p_ref_W`` /
-    ``v_ref_W`` (backing off, landing); ``idle``: landed, motors idle."""
     t_ns: int | None = None
     """Stamp of the object state it was computed from (shared clock); None: handed over directly, unstamped."""
     seq: int | None = None
     """The publisher's sequence number (the bus's), for the agent's input gate (qmhil/nodes/gate.py)."""
+    mode: str = "grasp"
+    """``grasp``: force control at the contact; ``free``: no contact, the end-effector tracks ``p_ref_W`` /
+    ``v_ref_W`` (backing off, landing); ``idle``: landed, motors idle."""
 
 
 @dataclass(frozen=True)
@@ -258,4 +258,4 @@ class SupervisorLogic:
         else:
             p, v = np.array([back[0], back[1], z_land]), zero
             mode = "idle"
-        return VehicleCommand(zero, p, zero, zero, float(self.yaw_d[i]), zero, p, v, mode)
+        return VehicleCommand(zero, p, zero, zero, float(self.yaw_d[i]), zero, p, v, mode=mode)
