@@ -133,6 +133,12 @@ class VehicleConfig:
     base_above_grasp_m: float = _chk(0.25, _nonneg, "a non-negative number")
     # inertia error of the agent's model relative to the plant (paper: +20%)
     controller_inertia_scale: float = _chk(1.0, _positive, "a positive number")
+    # ground contact (plant): four landing-gear feet this far below the base origin (FRD +z), under the rotor
+    # arms at half their length; with the rotor hubs and the arm's joints and tip they touch the ground
+    landing_gear_height_m: float = _chk(0.15, _nonneg, "a non-negative number")
+    # a touchdown faster than this (normal speed of the first contact point) is a crash, else a landing: above
+    # PX4's land speeds (MPC_LAND_SPEED 0.7 m/s) with margin, below what a landing gear is built to absorb
+    crash_speed_m_s: float = _chk(1.0, _positive, "a positive number")
 
 
 # ---------------------------------------------------------------------------------------------- object, world

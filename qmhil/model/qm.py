@@ -11,7 +11,7 @@ the decomposition is the change of variables (p, r) → (p_L, r) with T = [[I, J
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -81,16 +81,22 @@ class Decomposition:
     R_WB: Arr
 
 
-def build_qm_model(v: VehicleConfig, inertia_scale: float = 1.0) -> QMModel:
+def build_qm_model(v: VehicleConfig, inertia_scale: float = 1.0, *, base: Literal["zyx", "quaternion"] = "zyx"
+                   ) -> QMModel:
     """Pinocchio model of one QM: translation + SphericalZYX base, revolute (body-y) arm joints.
 
     ``inertia_scale`` multiplies every rotational inertia (not the masses): the paper's controller
     model carries +20 % inertia error.
+
+    ``base="quaternion"``: the base rotation is a quaternion Spherical joint instead (q = [p_WB; x, y, z, w; θ],
+    v = [ṗ_WB; ω_B; θ̇]), singularity-free at any attitude: the plant's model. The decomposition below and
+    ``perm`` assume the ZYX base.
     """
     model = pin.Model()
     model.gravity.linear = np.array([0.0, 0.0, 9.81])  # NED
     jt = model.addJoint(0, pin.JointModelTranslation(), pin.SE3.Identity(), "base_translation")
-    jb = model.addJoint(jt, pin.JointModelSphericalZYX(), pin.SE3.Identity(), "base_rotation")
+    rot = pin.JointModelSphericalZYX() if base == "zyx" else pin.JointModelSpherical()
+    jb = model.addJoint(jt, rot, pin.SE3.Identity(), "base_rotation")
     model.appendBodyToJoint(
         jb, pin.Inertia(v.base_mass_kg, np.zeros(3), np.diag(np.asarray(v.base_inertia_kgm2) * inertia_scale)),
         pin.SE3.Identity(),

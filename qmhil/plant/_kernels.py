@@ -38,11 +38,18 @@ __all__ = [
     "G_GROUND_K",
     "G_GROUND_D",
     "G_GROUND_MU",
+    "G_PATCH",
     "G_SIZE",
+    "GROUND_CLEAR_M",
+    "STEP_SHARE",
+    "GP_SIZE",
     "VF_SIZE",
+    "VF_LINK",
     "VI_SIZE",
     "environment",
     "grasp_contact",
+    "ground_contacts",
+    "quat_xyzw_to_zyx",
     "rk4_stage",
     "sense",
     "step_inputs",
@@ -50,24 +57,41 @@ __all__ = [
 
 Arr = NDArray[np.float64]
 
-JOINT_LIMIT_STIFFNESS = 200.0  # N·m/rad beyond a joint limit
-JOINT_LIMIT_DAMPING = 5.0
+JOINT_LIMIT_STIFFNESS = 200.0  # N·m/rad beyond a joint limit (lowered per joint to what the step can take)
+JOINT_LIMIT_DAMPING = 5.0  # N·m·s/rad (likewise)
 ENV_SLIP_VEL = 0.005  # m/s, regularisation of environment Coulomb friction
+STEP_SHARE = 0.4
+"""Every contact and joint-limit force is evaluated once per step at its start and held (the RK4 stages share it),
+an explicit step: a damper c on an effective mass m is stable for c·dt/m < 2. Each damper (and the regularised
+friction's slope μ f_n / v_slip) is held to c ≤ STEP_SHARE · m_min / dt, m_min the smallest effective mass there
+over the arm's range (:func:`qmhil.plant.physics._effective_masses`), so that a few at once stay stable."""
+GROUND_CLEAR_M = 0.01
+"""A vehicle on the ground is airborne again once every one of its contact points is this far above it (the
+hysteresis that keeps a resting vehicle's micro-bounces from counting as touchdowns)."""
 
 # glob: scalar parameters
-G_DT, G_K_O, G_D_O, G_MU, G_RAD, G_GROUND, G_GROUND_Z, G_GROUND_K, G_GROUND_D, G_GROUND_MU = range(10)
-G_SIZE = 10
-# vf: per-vehicle float parameters (row of an (N, VF_SIZE + 4 L) array; links (limit, viscous, lower, upper))
-VF_NORMAL, VF_PLACE, VF_ALPHA, VF_TMAX, VF_CURVE, VF_W = 0, 3, 6, 7, 8, 9
-VF_SIZE = 25
+(G_DT, G_K_O, G_D_O, G_MU, G_RAD, G_GROUND, G_GROUND_Z, G_GROUND_K, G_GROUND_D, G_GROUND_MU,
+ G_PATCH) = range(11)
+G_SIZE = 11
+# vf: per-vehicle float parameters (row of an (N, VF_SIZE + VF_LINK m) array; per link: torque limit, viscous
+# friction, lower, upper, joint-limit stiffness, joint-limit damping)
+VF_NORMAL, VF_PLACE, VF_ALPHA, VF_TMAX, VF_CURVE, VF_W, VF_GRASP, VF_CRASH = 0, 3, 6, 7, 8, 9, 25, 28
+VF_SIZE = 29
+VF_LINK = 6
 # vi: per-vehicle integers
 VI_OFF, VI_NARM, VI_JBASE, VI_JEE, VI_FEE, VI_QAT = 0, 1, 2, 3, 4, 5  # VI_QAT: noise offset of attitude or −1
 VI_ZGYRO, VI_ZACC, VI_ZPOS, VI_ZVEL, VI_ZTH, VI_ZTHD, VI_ZFT = 6, 7, 8, 9, 10, 11, 12
-VI_SIZE = 13
+VI_OFFQ, VI_P0, VI_P1 = 13, 14, 15  # offset in the plant configuration; the vehicle's ground points [P0, P1)
+VI_SIZE = 16
+# ground points: gpi rows (team joint, vehicle); gpf rows (point in the joint frame (3), stiffness N/m, damping
+# N·s/m, largest damping slope the step takes there N·s/m)
+GP_K, GP_DAMP, GP_CMAX = 3, 4, 5
+GP_SIZE = 6
 # layout of the state block (see Layout in physics.py): offsets passed as an int array
-L_Q, L_V, L_A, L_THR, L_ANC, L_FE, L_OBJ, L_FENV = range(8)
-L_FN, L_FT, L_MARGIN, L_ENG, L_SLIP, L_ENV, L_NSLIP, L_NLOSS = range(8, 16)
-L_SIZE = 16
+L_Q, L_V, L_A, L_THR, L_ANC, L_FE, L_OBJ, L_FENV, L_QP = range(9)
+L_FN, L_FT, L_MARGIN, L_ENG, L_SLIP, L_GND, L_CRASH, L_LAND, L_IMP, L_IMPMAX = range(9, 19)
+L_ENV, L_NSLIP, L_NLOSS, L_NSAT, L_NNAN = range(19, 24)
+L_SIZE = 24
 
 
 # ----------------------------------------------------------------------------------------- small algebra
@@ -117,10 +141,15 @@ def _norm3(a: float, b: float, c: float) -> float:
 
 # ----------------------------------------------------------------------------------------- grasp contact
 @njit(cache=True, error_model="numpy")
-def grasp_contact(engaged: bool, anchor_O: Arr, n_O: Arr, p_e: Arr, v_e: Arr, p_o: Arr, v_o: Arr, R_o: Arr,
-                  omega_W: Arr, k_o: float, d_o: float, mu: float, anchor_out: Arr, f_e_out: Arr,
-                  scal_out: Arr) -> tuple[bool, bool]:
+def grasp_contact(engaged: bool, anchor_O: Arr, n_O: Arr, grasp_O: Arr, p_e: Arr, v_e: Arr, p_o: Arr, v_o: Arr,
+                  R_o: Arr, omega_W: Arr, k_o: float, d_o: float, mu: float, patch: float, anchor_out: Arr,
+                  f_e_out: Arr, scal_out: Arr) -> tuple[bool, bool]:
     """Unilateral stiffness contact with Coulomb stick/slip at one grasp.
+
+    The contact is the grasp's tangent plane (normal ``n_O`` through the anchor) within ``patch`` (m) of the
+    grasp point ``grasp_O``: an end-effector deeper than ``patch`` (through the object), touching it farther
+    than ``patch`` from the grasp point, or whose anchor slides off that far, has no contact. (Without that
+    bound the plane is unbounded: an end-effector metres away behind it was a contact metres deep.)
 
     Writes the new anchor (object frame), the force on the end-effector and (f_n, f_t, margin); returns
     (engaged, slipping)."""
@@ -141,14 +170,17 @@ def grasp_contact(engaged: bool, anchor_O: Arr, n_O: Arr, p_e: Arr, v_e: Arr, p_
     anchor_out[0], anchor_out[1], anchor_out[2] = a0, a1, a2
     f_e_out[0] = f_e_out[1] = f_e_out[2] = 0.0
     scal_out[0] = scal_out[1] = scal_out[2] = 0.0
-    if depth <= 0.0:
+    if not (depth > 0.0 and depth <= patch):  # clear of the surface, through the object, or NaN
         return False, False
     if not engaged:  # (re)touch: the anchor is where the end-effector meets the surface
         t0, t1, t2 = d0 - depth * nW0, d1 - depth * nW1, d2 - depth * nW2
         s0, s1, s2 = r0 + t0, r1 + t1, r2 + t2
-        a0 = _mtv(R_o, s0, s1, s2, 0)
-        a1 = _mtv(R_o, s0, s1, s2, 1)
-        a2 = _mtv(R_o, s0, s1, s2, 2)
+        b0 = _mtv(R_o, s0, s1, s2, 0)
+        b1 = _mtv(R_o, s0, s1, s2, 1)
+        b2 = _mtv(R_o, s0, s1, s2, 2)
+        if not _norm3(b0 - grasp_O[0], b1 - grasp_O[1], b2 - grasp_O[2]) <= patch:
+            return False, False  # touching the plane outside the grasp's patch: not this contact
+        a0, a1, a2 = b0, b1, b2
         d0, d1, d2 = depth * nW0, depth * nW1, depth * nW2
     dd0, dd1, dd2 = v_e[0] - va0, v_e[1] - va1, v_e[2] - va2
     f0 = k_o * d0 + d_o * dd0  # force on the object
@@ -173,6 +205,9 @@ def grasp_contact(engaged: bool, anchor_O: Arr, n_O: Arr, p_e: Arr, v_e: Arr, p_
         a0 = a0 + _mtv(R_o, e0, e1, e2, 0)
         a1 = a1 + _mtv(R_o, e0, e1, e2, 1)
         a2 = a2 + _mtv(R_o, e0, e1, e2, 2)
+        if not _norm3(a0 - grasp_O[0], a1 - grasp_O[1], a2 - grasp_O[2]) <= patch:
+            anchor_out[0], anchor_out[1], anchor_out[2] = a0, a1, a2
+            return False, False  # slid off the grasp's patch: released (a contact loss)
         ft0, ft1, ft2 = u0 * limit, u1 * limit, u2 * limit
         f_t = limit
         f0, f1, f2 = f_n * nW0 + ft0, f_n * nW1 + ft1, f_n * nW2 + ft2
@@ -274,18 +309,91 @@ def environment(p_o: Arr, v_o: Arr, R_o: Arr, omega_W: Arr, points_O: Arr, block
     return touching
 
 
+# ----------------------------------------------------------------------------------------- vehicles' ground
+@njit(cache=True, error_model="numpy")
+def ground_contacts(p0: int, p1: int, gpi: NDArray[np.int64], gpf: Arr, oMi: Arr, vel: Arr, glob: Arr,
+                    fext: Arr) -> tuple[float, float, bool]:
+    """Penalty contacts of the ground points ``p0 ≤ ip < p1`` (one vehicle's: rotor hubs, landing-gear feet, arm
+    joints and tip) with the plane z = ``G_GROUND_Z`` (NED: below it is z greater): per touching point the normal
+    force k·pen + d·v_down (never pulling; the point's k, d in ``gpf``) and regularised Coulomb friction
+    −μ f_n v_t / max(|v_t|, v_slip), v_slip at least :data:`ENV_SLIP_VEL` and large enough that the friction's
+    slope stays within the point's step bound (``gpf[ip, GP_CMAX]``, see :data:`STEP_SHARE`); added to the
+    point's joint row of ``fext`` (its local frame, about its origin). Kinematics (``oMi``, ``vel``) at the
+    step's state.
+
+    Returns (largest penetration over the points, m: negative is the smallest clearance; largest downward
+    normal speed of a touching point, m/s; whether any point touches)."""
+    zg, mu = glob[G_GROUND_Z], glob[G_GROUND_MU]
+    pen_max = -math.inf
+    v_down = 0.0
+    touching = False
+    for ip in range(p0, p1):
+        j = gpi[ip, 0]
+        r0, r1, r2 = gpf[ip, 0], gpf[ip, 1], gpf[ip, 2]
+        pen = oMi[j, 11] + _se3_mv(oMi, j, r0, r1, r2, 2) - zg
+        if pen > pen_max:
+            pen_max = pen
+        if not pen > 0.0:
+            continue
+        om0, om1, om2 = vel[j, 3], vel[j, 4], vel[j, 5]
+        l0 = vel[j, 0] + (om1 * r2 - om2 * r1)
+        l1 = vel[j, 1] + (om2 * r0 - om0 * r2)
+        l2 = vel[j, 2] + (om0 * r1 - om1 * r0)
+        w0 = _se3_mv(oMi, j, l0, l1, l2, 0)
+        w1 = _se3_mv(oMi, j, l0, l1, l2, 1)
+        w2 = _se3_mv(oMi, j, l0, l1, l2, 2)
+        touching = True
+        if w2 > v_down:
+            v_down = w2
+        fn = gpf[ip, GP_K] * pen + gpf[ip, GP_DAMP] * w2
+        if 0.0 > fn:
+            fn = 0.0
+        den = math.sqrt(w0 * w0 + w1 * w1)
+        if ENV_SLIP_VEL > den:
+            den = ENV_SLIP_VEL
+        v_slip = mu * fn / gpf[ip, GP_CMAX]
+        if v_slip > den:
+            den = v_slip
+        c = -mu * fn / den
+        f0, f1, f2 = c * w0, c * w1, -fn
+        fl0 = _se3_mtv(oMi, j, f0, f1, f2, 0)
+        fl1 = _se3_mtv(oMi, j, f0, f1, f2, 1)
+        fl2 = _se3_mtv(oMi, j, f0, f1, f2, 2)
+        fext[j, 0] += fl0
+        fext[j, 1] += fl1
+        fext[j, 2] += fl2
+        fext[j, 3] += r1 * fl2 - r2 * fl1
+        fext[j, 4] += r2 * fl0 - r0 * fl2
+        fext[j, 5] += r0 * fl1 - r1 * fl0
+    return pen_max, v_down, touching
+
+
 # ----------------------------------------------------------------------------------------- step
 @njit(cache=True, error_model="numpy")
 def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: Arr, motor: Arr, torque: Arr,
                 glob: Arr, vf: Arr, vi: NDArray[np.int64], inertia: Arr, inertia_inv: Arr, points_O: Arr,
-                blocks: Arr, oMi: Arr, oMf: Arr, vel: Arr, fext: Arr, tau: Arr) -> None:
+                blocks: Arr, gpi: NDArray[np.int64], gpf: Arr, oMi: Arr, oMf: Arr, vel: Arr, fext: Arr,
+                tau: Arr) -> None:
     """Everything of one plant step before the ABA calls, with the team's forward kinematics at the state in
     ``x`` already in ``oMi``, ``oMf``, ``vel``.
 
     Reads the state block ``x``; writes into ``out`` (the next state's block) the contacts, slip/loss
-    counts, the object's new state, the environment force and the lagged rotor thrusts; writes the ABA
-    inputs ``fext`` (rotor wrench on each base, contact force on each end-effector joint) and ``tau``."""
+    counts, the object's new state, the environment force, the lagged rotor thrusts, each vehicle's ground
+    state (on-ground flag, touchdown and crash counts, impact speeds) and the counts of saturated and non-finite
+    inputs; writes the ABA inputs ``fext`` (rotor wrench on each base, contact force on each end-effector
+    joint, ground forces on the joints of touching points) and ``tau``.
+
+    Inputs at the plant's boundary, as the hardware takes them: a motor command outside [0, 1] is saturated
+    there, a joint torque beyond ±its limit to the limit (each such sample counted, ``L_NSAT``); a non-finite
+    one is 0 (motor stopped, joint unpowered; counted, ``L_NNAN``)."""
     n = vi.shape[0]
+    for j in range(fext.shape[0]):
+        for c in range(6):
+            fext[j, c] = 0.0
+    ground = glob[G_GROUND] != 0.0
+    patch = glob[G_PATCH]
+    n_sat = 0
+    n_nan = 0
     dt = glob[G_DT]
     k_o, d_o, mu = glob[G_K_O], glob[G_D_O], glob[G_MU]
     o = lay[L_OBJ]
@@ -322,8 +430,8 @@ def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: 
         a_in = x[lay[L_ANC] + 3 * iv:lay[L_ANC] + 3 * iv + 3]
         a_out = out[lay[L_ANC] + 3 * iv:lay[L_ANC] + 3 * iv + 3]
         fe_out = out[lay[L_FE] + 3 * iv:lay[L_FE] + 3 * iv + 3]
-        eng, slip = grasp_contact(engaged_in, a_in, vf[iv, VF_NORMAL:VF_NORMAL + 3], p_e, v_e, p_o, v_o, R_o,
-                                  omega_W, k_o, d_o, mu, a_out, fe_out, scal)
+        eng, slip = grasp_contact(engaged_in, a_in, vf[iv, VF_NORMAL:VF_NORMAL + 3], vf[iv, VF_GRASP:VF_GRASP + 3],
+                                  p_e, v_e, p_o, v_o, R_o, omega_W, k_o, d_o, mu, patch, a_out, fe_out, scal)
         out[lay[L_FN] + iv] = scal[0]
         out[lay[L_FT] + iv] = scal[1]
         out[lay[L_MARGIN] + iv] = scal[2]
@@ -352,8 +460,13 @@ def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: 
             u = motor[iv, r]
             if not math.isfinite(u):
                 u = 0.0
-            u = 0.0 if u < 0.0 else u
-            u = 1.0 if u > 1.0 else u
+                n_nan += 1
+            elif u < 0.0:
+                u = 0.0
+                n_sat += 1
+            elif u > 1.0:
+                u = 1.0
+                n_sat += 1
             target = t_max * (ac * u * u + bc * u)
             out[tb + r] = x[tb + r] + alpha * (target - x[tb + r])
         for r in range(4):
@@ -389,24 +502,47 @@ def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: 
         qv = lay[L_Q] + off + 6
         vv = lay[L_V] + off + 6
         for k in range(vi[iv, VI_NARM]):
-            lb = VF_SIZE + 4 * k
+            lb = VF_SIZE + VF_LINK * k
             lim, visc, lower, upper = vf[iv, lb], vf[iv, lb + 1], vf[iv, lb + 2], vf[iv, lb + 3]
             t_in = torque[iv, k]
-            if math.isfinite(t_in):
-                t_k = t_in
-                if -lim > t_k:
-                    t_k = -lim
-                if lim < t_k:
-                    t_k = lim
-            else:
+            if not math.isfinite(t_in):
                 t_k = 0.0
+                n_nan += 1
+            elif -lim > t_in:
+                t_k = -lim
+                n_sat += 1
+            elif t_in > lim:
+                t_k = lim
+                n_sat += 1
+            else:
+                t_k = t_in
             th, thd = x[qv + k], x[vv + k]
             t_k -= visc * thd
             if th > upper:
-                t_k -= JOINT_LIMIT_STIFFNESS * (th - upper) + JOINT_LIMIT_DAMPING * thd
+                t_k -= vf[iv, lb + 4] * (th - upper) + vf[iv, lb + 5] * thd
             elif th < lower:
-                t_k -= JOINT_LIMIT_STIFFNESS * (th - lower) + JOINT_LIMIT_DAMPING * thd
+                t_k -= vf[iv, lb + 4] * (th - lower) + vf[iv, lb + 5] * thd
             tau[off + 6 + k] = t_k
+        # ---- ground: this vehicle's contact points, touchdowns (a crash above the vehicle's crash speed)
+        was = x[lay[L_GND] + iv] != 0.0
+        on = was
+        for col in (L_CRASH, L_LAND, L_IMP, L_IMPMAX):
+            out[lay[col] + iv] = x[lay[col] + iv]
+        if ground:
+            pen_max, v_down, touching = ground_contacts(vi[iv, VI_P0], vi[iv, VI_P1], gpi, gpf, oMi, vel, glob,
+                                                        fext)
+            if touching and not was:  # first contact: v_down is the touchdown's impact speed (no force yet)
+                on = True
+                out[lay[L_IMP] + iv] = v_down
+                if v_down > out[lay[L_IMPMAX] + iv]:
+                    out[lay[L_IMPMAX] + iv] = v_down
+                if v_down > vf[iv, VF_CRASH]:
+                    out[lay[L_CRASH] + iv] += 1.0
+                else:
+                    out[lay[L_LAND] + iv] += 1.0
+            elif was and pen_max < -GROUND_CLEAR_M:
+                on = False
+        out[lay[L_GND] + iv] = 1.0 if on else 0.0
     env = np.empty(6)
     touching = environment(p_o, v_o, R_o, omega_W, points_O, blocks, glob, env)
     # object: semi-implicit Euler
@@ -435,6 +571,8 @@ def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: 
     out[lay[L_ENV]] = 1.0 if touching else 0.0
     out[lay[L_NSLIP]] = slips
     out[lay[L_NLOSS]] = losses
+    out[lay[L_NSAT]] = n_sat
+    out[lay[L_NNAN]] = n_nan
 
 
 @njit(cache=True, error_model="numpy")
@@ -460,38 +598,154 @@ def _quat_integrate(q: Arr, w: Arr, dt: float, out: Arr) -> None:
 
 
 @njit(cache=True, error_model="numpy")
-def rk4_stage(stage: int, acc: Arr, x: Arr, work: Arr, out: Arr, lay: NDArray[np.int64], dt: float) -> None:
-    """RK4 bookkeeping after ABA call ``stage`` (1-4) returned ``acc``: the next call's (q, v) in ``work``
-    rows (0, 1), (2, 3), (4, 5), and after the fourth the new (q, v) and the first call's acceleration into
-    ``out``. Every joint is a vector-space joint, so q integrates as q + v dt."""
-    n = acc.shape[0]
-    q0 = x[lay[L_Q]:lay[L_Q] + n]
-    v0 = x[lay[L_V]:lay[L_V] + n]
+def _exp_right(q: Arr, iq: int, u0: float, u1: float, u2: float, out: Arr, io: int) -> None:
+    """out[io:io+4] = q[iq:iq+4] ⊗ exp(u) (quaternions x, y, z, w as Pinocchio stores them; u a rotation vector
+    in the body frame: Pinocchio's ``integrate`` of a Spherical joint), normalised."""
+    a = _norm3(u0, u1, u2)
+    if a < 1e-12:
+        bw, bx, by, bz = 1.0, 0.5 * u0, 0.5 * u1, 0.5 * u2
+    else:
+        sa = math.sin(0.5 * a) / a
+        bw, bx, by, bz = math.cos(0.5 * a), u0 * sa, u1 * sa, u2 * sa
+    ax, ay, az, aw = q[iq], q[iq + 1], q[iq + 2], q[iq + 3]
+    rw = aw * bw - ax * bx - ay * by - az * bz
+    rx = aw * bx + ax * bw + ay * bz - az * by
+    ry = aw * by - ax * bz + ay * bw + az * bx
+    rz = aw * bz + ax * by - ay * bx + az * bw
+    nrm = math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+    out[io], out[io + 1], out[io + 2], out[io + 3] = rx / nrm, ry / nrm, rz / nrm, rw / nrm
+
+
+@njit(cache=True, error_model="numpy")
+def _dexpinv(u0: float, u1: float, u2: float, w0: float, w1: float, w2: float) -> tuple[float, float, float]:
+    """J_r(u)⁻¹ w: the rate of the rotation vector u of q = q0 ⊗ exp(u) whose body angular velocity is w (the
+    inverse right Jacobian of SO(3): w + ½ u × w + c u × (u × w), c = 1/θ² − (1 + cos θ)/(2θ sin θ))."""
+    th2 = u0 * u0 + u1 * u1 + u2 * u2
+    if th2 < 1e-8:
+        c = 1.0 / 12.0 + th2 / 720.0
+    else:
+        th = math.sqrt(th2)
+        c = 1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
+    x0, x1, x2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+    y0, y1, y2 = u1 * x2 - u2 * x1, u2 * x0 - u0 * x2, u0 * x1 - u1 * x0
+    return w0 + 0.5 * x0 + c * y0, w1 + 0.5 * x1 + c * y1, w2 + 0.5 * x2 + c * y2
+
+
+@njit(cache=True, error_model="numpy")
+def _retract(q0: Arr, u: Arr, scale: float, qout: Arr, vi: NDArray[np.int64]) -> None:
+    """qout = q0 ⊕ scale·u over the team: vector-space coordinates q0 + scale·u, each base quaternion
+    q0 ⊗ exp(scale·ω-part of u)."""
+    for iv in range(vi.shape[0]):
+        oq, ov = vi[iv, VI_OFFQ], vi[iv, VI_OFF]
+        for i in range(3):
+            qout[oq + i] = q0[oq + i] + scale * u[ov + i]
+        _exp_right(q0, oq + 3, scale * u[ov + 3], scale * u[ov + 4], scale * u[ov + 5], qout, oq + 3)
+        for k in range(vi[iv, VI_NARM]):
+            qout[oq + 7 + k] = q0[oq + 7 + k] + scale * u[ov + 6 + k]
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_rates(u: Arr, scale: float, v: Arr, k_out: Arr, vi: NDArray[np.int64]) -> None:
+    """k_out = the rate of the local coordinates at the stage where they are scale·u and the velocity is v:
+    v itself, except each base rotation's J_r(scale·u)⁻¹ ω."""
+    for i in range(v.shape[0]):
+        k_out[i] = v[i]
+    for iv in range(vi.shape[0]):
+        o = vi[iv, VI_OFF] + 3
+        k_out[o], k_out[o + 1], k_out[o + 2] = _dexpinv(scale * u[o], scale * u[o + 1], scale * u[o + 2],
+                                                        v[o], v[o + 1], v[o + 2])
+
+
+@njit(cache=True, error_model="numpy")
+def rk4_stage(stage: int, acc: Arr, x: Arr, wq: Arr, wv: Arr, out: Arr, lay: NDArray[np.int64],
+              vi: NDArray[np.int64], dt: float) -> None:
+    """RK4 bookkeeping after ABA call ``stage`` (1-4) returned ``acc``: the next call's configuration in row
+    ``stage − 1`` of ``wq`` and velocity in row ``stage − 1`` of ``wv``, and after the fourth the new plant
+    configuration, velocity, ZYX output configuration and the first call's acceleration into ``out``.
+
+    Runge-Kutta-Munthe-Kaas on the base quaternions (each stage's configuration is q0 ⊕ u for local coordinates
+    u integrated with the rates J_r(u)⁻¹ ω, see :func:`_stage_rates`), plain RK4 on the vector-space coordinates
+    (p, θ: q0 + u, rates v). ``wv`` rows: 0-2 the stage velocities v2-v4, 3-5 their local-coordinate rates
+    k2-k4, 6-7 the accelerations of calls 2 and 3."""
+    nv = acc.shape[0]
+    nq = wq.shape[1]
+    q0 = x[lay[L_QP]:lay[L_QP] + nq]
+    v0 = x[lay[L_V]:lay[L_V] + nv]
     half = 0.5 * dt
     if stage == 1:
-        a1 = out[lay[L_A]:lay[L_A] + n]
-        for i in range(n):
+        a1 = out[lay[L_A]:lay[L_A] + nv]
+        for i in range(nv):
             a1[i] = acc[i]
-            work[0, i] = q0[i] + half * v0[i]
-            work[1, i] = v0[i] + half * acc[i]
+            wv[0, i] = v0[i] + half * acc[i]
+        _retract(q0, v0, half, wq[0], vi)  # k1 = v0
+        _stage_rates(v0, half, wv[0], wv[3], vi)
     elif stage == 2:
-        for i in range(n):
-            work[6, i] = acc[i]
-            work[2, i] = q0[i] + half * work[1, i]
-            work[3, i] = v0[i] + half * acc[i]
+        for i in range(nv):
+            wv[6, i] = acc[i]
+            wv[1, i] = v0[i] + half * acc[i]
+        _retract(q0, wv[3], half, wq[1], vi)
+        _stage_rates(wv[3], half, wv[1], wv[4], vi)
     elif stage == 3:
-        for i in range(n):
-            work[7, i] = acc[i]
-            work[4, i] = q0[i] + dt * work[3, i]
-            work[5, i] = v0[i] + dt * acc[i]
+        for i in range(nv):
+            wv[7, i] = acc[i]
+            wv[2, i] = v0[i] + dt * acc[i]
+        _retract(q0, wv[4], dt, wq[2], vi)
+        _stage_rates(wv[4], dt, wv[2], wv[5], vi)
     else:
         sixth = dt / 6.0
-        a1 = out[lay[L_A]:lay[L_A] + n]
-        qn = out[lay[L_Q]:lay[L_Q] + n]
-        vn = out[lay[L_V]:lay[L_V] + n]
-        for i in range(n):
-            qn[i] = q0[i] + sixth * (v0[i] + 2.0 * work[1, i] + 2.0 * work[3, i] + work[5, i])
-            vn[i] = v0[i] + sixth * (a1[i] + 2.0 * work[6, i] + 2.0 * work[7, i] + acc[i])
+        a1 = out[lay[L_A]:lay[L_A] + nv]
+        vn = out[lay[L_V]:lay[L_V] + nv]
+        u = wv[0]  # v2 is spent: the scratch row of the combined local coordinates
+        for i in range(nv):
+            u[i] = v0[i] + 2.0 * wv[3, i] + 2.0 * wv[4, i] + wv[5, i]
+            vn[i] = v0[i] + sixth * (a1[i] + 2.0 * wv[6, i] + 2.0 * wv[7, i] + acc[i])
+        qn = out[lay[L_QP]:lay[L_QP] + nq]
+        _retract(q0, u, sixth, qn, vi)
+        _zyx_output(qn, x, out, lay, vi)
+
+
+@njit(cache=True, error_model="numpy")
+def quat_xyzw_to_zyx(qx: float, qy: float, qz: float, qw: float) -> tuple[float, float, float]:
+    """(yaw, pitch, roll) of R = Rz(yaw) Ry(pitch) Rx(roll) (Pinocchio's SphericalZYX) for a unit quaternion;
+    pitch in [−π/2, π/2]. At pitch ±π/2 only yaw ∓ roll is defined; atan2 picks a split."""
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    sp = -r20
+    if sp > 1.0:
+        sp = 1.0
+    elif sp < -1.0:
+        sp = -1.0
+    return math.atan2(r10, r00), math.asin(sp), math.atan2(r21, r22)
+
+
+@njit(cache=True, error_model="numpy")
+def _unwrap(angle: float, prev: float) -> float:
+    """``angle`` plus the multiple of 2π that puts it nearest ``prev`` (continuous output angles)."""
+    two_pi = 2.0 * math.pi
+    turns = (prev - angle) / two_pi + 0.5
+    if not abs(turns) < 1e12:  # no (finite) previous angle to follow
+        return angle
+    return angle + two_pi * math.floor(turns)
+
+
+@njit(cache=True, error_model="numpy")
+def _zyx_output(qn: Arr, x: Arr, out: Arr, lay: NDArray[np.int64], vi: NDArray[np.int64]) -> None:
+    """The output configuration [p; yaw, pitch, roll; θ] (the controller model's coordinates, at the team's
+    velocity offsets) of the plant configuration ``qn``, yaw and roll unwrapped against the previous one's."""
+    qz, qz_prev = lay[L_Q], lay[L_Q]
+    for iv in range(vi.shape[0]):
+        oq, ov = vi[iv, VI_OFFQ], vi[iv, VI_OFF]
+        for i in range(3):
+            out[qz + ov + i] = qn[oq + i]
+        yaw, pitch, roll = quat_xyzw_to_zyx(qn[oq + 3], qn[oq + 4], qn[oq + 5], qn[oq + 6])
+        out[qz + ov + 3] = _unwrap(yaw, x[qz_prev + ov + 3])
+        out[qz + ov + 4] = pitch
+        out[qz + ov + 5] = _unwrap(roll, x[qz_prev + ov + 5])
+        for k in range(vi[iv, VI_NARM]):
+            out[qz + ov + 6 + k] = qn[oq + 7 + k]
 
 
 # ----------------------------------------------------------------------------------------- sensors

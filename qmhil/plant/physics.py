@@ -19,6 +19,7 @@ next :meth:`Plant.step`/:meth:`Plant.sense` on that state reuses instead of gath
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -51,10 +52,21 @@ Arr = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class VehicleState:
-    q: Arr  # Pinocchio configuration [p_WB; yaw, pitch, roll; θ]
-    v: Arr  # its rate
+    """One vehicle's state. The physics integrates ``q_plant`` (a quaternion base: no attitude is singular);
+    ``q`` is derived from it every step, in the controller model's coordinates, for the outputs."""
+
+    q: Arr  # [p_WB; yaw, pitch, roll; θ] (ZYX, the controller model's; yaw and roll unwrapped step to step)
+    v: Arr  # [ṗ_WB (NED, m/s); ω_B (body FRD, rad/s); θ̇ (rad/s)]: the plant model's velocity
     rotor_thrust_N: Arr  # (4,) actual (lagged) rotor thrusts
-    a: Arr  # last generalized acceleration (for the accelerometer)
+    a: Arr  # last generalized acceleration, the rate of v (for the accelerometer)
+    q_plant: Arr | None = None
+    """The plant model's configuration [p_WB; base quaternion x, y, z, w (Pinocchio's order); θ]: what
+    :meth:`Plant.step` integrates. ``None`` (a state built by hand): taken from ``q``."""
+    on_ground: bool = False  # some contact point touches the ground (until all are 1 cm clear again)
+    crashes: int = 0  # touchdowns faster than the vehicle's crash_speed_m_s
+    touchdowns: int = 0  # gentle touchdowns (landings), the others
+    impact_speed_m_s: float = 0.0  # normal speed of the latest touchdown's first contact point
+    max_impact_speed_m_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -89,6 +101,18 @@ class PlantState:
     slip_events: int = 0
     contact_losses: int = 0
     faults_applied: int = 0
+    inputs_saturated: int = 0
+    """Input samples (one motor command or joint torque of one step) beyond the actuator's range, saturated."""
+    inputs_nonfinite: int = 0
+    """Non-finite input samples (NaN, ±inf), taken as 0: motor stopped, joint unpowered."""
+
+    @property
+    def crashes(self) -> int:
+        return sum(v.crashes for v in self.vehicles)
+
+    @property
+    def touchdowns(self) -> int:
+        return sum(v.touchdowns for v in self.vehicles)
 
 
 @dataclass(frozen=True)
@@ -124,15 +148,31 @@ _new_object_mocap = fast_constructor(ObjectMocap)
 
 
 @dataclass(frozen=True)
+class GroundPoint:
+    """A point of a vehicle that touches the ground: a rotor hub, a landing-gear foot, an arm joint, the tip."""
+
+    name: str
+    joint: int  # joint of the vehicle's plant model the point is fixed to
+    p_J_m: tuple[float, float, float]  # in that joint's frame
+    m_eff_min_kg: float  # smallest effective mass there over the arm's range (any direction)
+    stiffness_N_per_m: float
+    damping_Ns_per_m: float
+    slope_max_Ns_per_m: float  # STEP_SHARE · m_eff_min / dt: the largest damper the explicit step takes there
+
+
+@dataclass(frozen=True)
 class _Vehicle:
     cfg: VehicleConfig
-    qm: QMModel
+    qm: QMModel  # the controller model's coordinates (ZYX base): VehicleState.q
+    pm: QMModel  # the plant's model (quaternion base): what the dynamics integrate
     rotors: RotorLayout
     grasp_O: Arr
     normal_O: Arr
-    # per-link constants of the joint-torque model, as Python floats
-    links: tuple[tuple[float, float, float, float], ...] = ()  # (torque limit, viscous, lower, upper)
+    # per-link constants of the joint-torque model, as Python floats: torque limit, viscous friction, lower,
+    # upper, joint-limit stiffness and damping (the latter two as the step takes them, see _joint_limit_gains)
+    links: tuple[tuple[float, float, float, float, float, float], ...] = ()
     lag_alpha: float = 0.0  # motor lag factor 1 − exp(−dt/τ) at the plant rate
+    ground_points: tuple[GroundPoint, ...] = ()
 
 
 class Plant:
@@ -142,16 +182,23 @@ class Plant:
         self.sc = scenario
         self.dt_s = 1.0 / scenario.rates.plant_hz
         self.dt_ns = round(1e9 / scenario.rates.plant_hz)
+        env = scenario.environment
         vs = []
         for v in scenario.vehicles:
             qm = build_qm_model(v)
+            pm = build_qm_model(v, base="quaternion")
             n = np.asarray(v.grasp_normal_O, dtype=float)
             lay = rotor_layout(v.rotors)
+            m_pts, i_joints = _effective_masses(v)
             links = tuple((float(lk.torque_limit_Nm), float(lk.viscous_friction_Nms), float(lk.lower_rad),
-                           float(lk.upper_rad)) for lk in v.links)
+                           float(lk.upper_rad), *_joint_limit_gains(v.name, k, lk.viscous_friction_Nms, i_joints[k],
+                                                                    self.dt_s))
+                          for k, lk in enumerate(v.links))
             alpha = 1.0 - math.exp(-self.dt_s / lay.time_constant_s)
-            vs.append(_Vehicle(v, qm, lay, np.asarray(v.grasp_point_O_m, float), n / np.linalg.norm(n), links,
-                               alpha))
+            points = _ground_points(v, pm, m_pts, env.ground_stiffness_N_per_m, env.ground_damping_Ns_per_m,
+                                    self.dt_s)
+            vs.append(_Vehicle(v, qm, pm, lay, np.asarray(v.grasp_point_O_m, float), n / np.linalg.norm(n), links,
+                               alpha, points))
         self.vehicles: tuple[_Vehicle, ...] = tuple(vs)
         o = scenario.object
         self.object_inertia = _object_inertia(o.shape, o.size_m, o.mass_kg, o.inertia_kgm2)
@@ -161,6 +208,9 @@ class Plant:
         self.mu = o.mu
         self._env_points_O = _env_points(o.shape, o.size_m)
         self._env_radius = o.size_m[0] if o.shape == "sphere" else 0.0
+        self.grasp_patch_m = float(o.size_m[0] if o.shape == "sphere" else min(o.size_m))
+        """Each grasp's contact is its tangent plane within this of the grasp point, at most this deep: the
+        sphere's radius, the box's smallest half extent (see :func:`qmhil.plant._kernels.grasp_contact`)."""
         self._gravity = np.array([0.0, 0.0, 9.81])
         self._noise = self._noise_layout()
         self._team = _Team(self.vehicles)
@@ -212,20 +262,20 @@ class Plant:
                              f"({lay.n}, 4) / ({lay.n}, {lay.max_arm})")
         x = self._pack(s)
         out = np.empty(lay.size)
-        model, data, fext, tau, work = tm.model, tm.data, tm.fext, tm.tau, tm.work
-        q0, v0 = x[lay.q], x[lay.v]
+        model, data, fext, tau, wq, wv = tm.model, tm.data, tm.fext, tm.tau, tm.work_q, tm.work_v
+        q0, v0 = x[lay.qp], x[lay.v]
         pin.forwardKinematics(model, data, q0, v0)
         pin.updateFramePlacements(model, data)
         p = self._params
         _k.step_inputs(x, out, lay.offsets, mass, self._gravity, motor, torque, p.glob, p.vf, p.vi,
-                       self.object_inertia, self.object_inertia_inv, p.points_O, p.blocks, tm.oMi, tm.oMf, tm.vel,
-                       tm.fext_rows, tau)
+                       self.object_inertia, self.object_inertia_inv, p.points_O, p.blocks, p.gpi, p.gpf, tm.oMi,
+                       tm.oMf, tm.vel, tm.fext_rows, tau)
         # RK4 with the inputs held over the period (pin.aba returns a new array each call)
-        aba, rk, dt, wq, wv = pin.aba, _k.rk4_stage, self.dt_s, tm.work_q, tm.work_v
-        rk(1, aba(model, data, q0, v0, tau, fext), x, work, out, lay.offsets, dt)
-        rk(2, aba(model, data, wq[0], wv[0], tau, fext), x, work, out, lay.offsets, dt)
-        rk(3, aba(model, data, wq[1], wv[1], tau, fext), x, work, out, lay.offsets, dt)
-        rk(4, aba(model, data, wq[2], wv[2], tau, fext), x, work, out, lay.offsets, dt)
+        aba, rk, dt, off, vi = pin.aba, _k.rk4_stage, self.dt_s, lay.offsets, p.vi
+        rk(1, aba(model, data, q0, v0, tau, fext), x, wq, wv, out, off, vi, dt)
+        rk(2, aba(model, data, wq[0], wv[0], tau, fext), x, wq, wv, out, off, vi, dt)
+        rk(3, aba(model, data, wq[1], wv[1], tau, fext), x, wq, wv, out, off, vi, dt)
+        rk(4, aba(model, data, wq[2], wv[2], tau, fext), x, wq, wv, out, off, vi, dt)
         return self._unpack(out, t_next, mass, s, faults_applied)
 
     def load_kernels(self) -> None:
@@ -234,16 +284,19 @@ class Plant:
         on first use otherwise (which is what a process that never steps wants)."""
         lay, tm, p = self._lay, self._team, self._params
         x, out = np.zeros(lay.size), np.empty(lay.size)
-        x[lay.object_slices[2].start] = 1.0  # a unit quaternion, so the dummy step stays finite
+        x[lay.object_slices[2].start] = 1.0  # unit quaternions, so the dummy step stays finite
+        x[lay.qp] = pin.neutral(tm.model)
         _k.step_inputs(x, out, lay.offsets, 1.0, self._gravity, np.zeros((lay.n, 4)), np.zeros((lay.n, lay.max_arm)),
-                       p.glob, p.vf, p.vi, self.object_inertia, self.object_inertia_inv, p.points_O, p.blocks, tm.oMi,
-                       tm.oMf, tm.vel, tm.fext_rows, tm.tau)
-        _k.rk4_stage(1, np.zeros(tm.model.nv), x, tm.work, out, lay.offsets, self.dt_s)
+                       p.glob, p.vf, p.vi, self.object_inertia, self.object_inertia_inv, p.points_O, p.blocks, p.gpi,
+                       p.gpf, tm.oMi, tm.oMf, tm.vel, tm.fext_rows, tm.tau)
+        for stage in (1, 2, 3, 4):
+            _k.rk4_stage(stage, np.zeros(tm.model.nv), x, tm.work_q, tm.work_v, out, lay.offsets, p.vi, self.dt_s)
         _k.sense(x, np.zeros(self._noise[0].size), lay.offsets, self._gravity, p.vi, lay.sense_offsets, tm.oMi,
                  tm.oMf, tm.vel, np.empty(lay.sense_size))
         tm.fext_rows[:] = 0.0
         tm.tau[:] = 0.0
-        tm.work[:] = 0.0
+        tm.work_q[:] = 0.0
+        tm.work_v[:] = 0.0
 
     def _pack(self, s: PlantState) -> Arr:
         """The state block of ``s`` (:class:`_Layout`): the previous step's output block when ``s`` is that
@@ -257,10 +310,15 @@ class Plant:
             raise ValueError(f"state has {len(vs)} vehicles / {len(cs)} contacts, the plant {lay.n}")
         scal = [c.f_n_N for c in cs] + [c.f_t_N for c in cs] + [c.margin_N for c in cs]
         scal += [float(c.engaged) for c in cs] + [float(c.slipping) for c in cs]
-        scal += [float(s.env_in_contact), 0.0, 0.0]
+        scal += [float(v.on_ground) for v in vs] + [float(v.crashes) for v in vs] + [float(v.touchdowns) for v in vs]
+        scal += [float(v.impact_speed_m_s) for v in vs] + [float(v.max_impact_speed_m_s) for v in vs]
+        scal += [float(s.env_in_contact), 0.0, 0.0, 0.0, 0.0]
         parts = [v.q for v in vs] + [v.v for v in vs] + [v.a for v in vs] + [v.rotor_thrust_N for v in vs]
         parts += [c.anchor_O for c in cs] + [c.f_e_W for c in cs]
-        parts += [o.p_W, o.v_W, o.q_WO, o.omega_O, o.a_W, s.f_env_W, np.asarray(scal)]
+        parts += [o.p_W, o.v_W, o.q_WO, o.omega_O, o.a_W, s.f_env_W]
+        parts += [_plant_configuration(v.q, veh.qm.n_arm) if v.q_plant is None else v.q_plant
+                  for v, veh in zip(vs, self.vehicles, strict=True)]
+        parts += [np.asarray(scal)]
         x = np.concatenate(parts, dtype=np.float64)
         if x.shape != (lay.size,):
             raise ValueError(f"state arrays have {x.size} elements, the plant's layout {lay.size}")
@@ -272,26 +330,33 @@ class Plant:
         sc = out[lay.scalars].tolist()
         n = lay.n
         vs, cs = _new_vehicle_state, _new_contact_state
-        vehicles = tuple([vs(out[q], out[v], out[t], out[a]) for q, v, t, a in lay.vehicle_slices])
+        vehicles = tuple([vs(out[q], out[v], out[t], out[a], out[qp], sc[5 * n + i] != 0.0, int(sc[6 * n + i]),
+                             int(sc[7 * n + i]), sc[8 * n + i], sc[9 * n + i])
+                          for i, (q, v, t, a, qp) in enumerate(lay.vehicle_slices)])
         contacts = tuple([cs(out[an], sc[3 * n + i] != 0.0, sc[4 * n + i] != 0.0, out[fe], sc[i], sc[n + i],
                              sc[2 * n + i]) for i, (an, fe) in enumerate(lay.contact_slices)])
         po, vo, qo, wo, ao = lay.object_slices
         new_obj = _new_object_state(out[po], out[vo], out[qo], out[wo], mass, out[ao])
-        ps = _new_plant_state(t_ns, vehicles, new_obj, contacts, out[lay.f_env], sc[5 * n] != 0.0,
-                              s.slip_events + int(sc[5 * n + 1]), s.contact_losses + int(sc[5 * n + 2]),
-                              faults_applied)
+        e = 10 * n
+        ps = _new_plant_state(t_ns, vehicles, new_obj, contacts, out[lay.f_env], sc[e] != 0.0,
+                              s.slip_events + int(sc[e + 1]), s.contact_losses + int(sc[e + 2]), faults_applied,
+                              s.inputs_saturated + int(sc[e + 3]), s.inputs_nonfinite + int(sc[e + 4]))
         self._last = (ps, out)
         return ps
 
     def _grasp_contact(self, c: ContactState, n_O: Arr, p_e: Arr, v_e: Arr, p_o: Arr, v_o: Arr, R_o: Arr,
-                       omega_W: Arr) -> ContactState:
-        """Unilateral stiffness contact with Coulomb stick/slip at one grasp (the step's compiled kernel)."""
+                       omega_W: Arr, grasp_O: Arr | None = None) -> ContactState:
+        """Unilateral stiffness contact with Coulomb stick/slip at one grasp (the step's compiled kernel), its
+        patch around ``grasp_O`` (default: the contact's anchor)."""
         anchor, f_e, scal = np.empty(3), np.empty(3), np.empty(3)
         f64 = np.float64
+        if grasp_O is None:
+            grasp_O = c.anchor_O
         engaged, slipping = _k.grasp_contact(
-            bool(c.engaged), np.asarray(c.anchor_O, f64), np.asarray(n_O, f64), np.asarray(p_e, f64),
-            np.asarray(v_e, f64), np.asarray(p_o, f64), np.asarray(v_o, f64), np.ascontiguousarray(R_o, f64),
-            np.asarray(omega_W, f64), float(self.k_o), float(self.d_o), float(self.mu), anchor, f_e, scal)
+            bool(c.engaged), np.asarray(c.anchor_O, f64), np.asarray(n_O, f64), np.asarray(grasp_O, f64),
+            np.asarray(p_e, f64), np.asarray(v_e, f64), np.asarray(p_o, f64), np.asarray(v_o, f64),
+            np.ascontiguousarray(R_o, f64), np.asarray(omega_W, f64), float(self.k_o), float(self.d_o),
+            float(self.mu), self.grasp_patch_m, anchor, f_e, scal)
         f_n, f_t, margin = scal.tolist()
         return ContactState(anchor, bool(engaged), bool(slipping), f_e, f_n, f_t, margin)
 
@@ -312,11 +377,14 @@ class Plant:
         glob[_k.G_GROUND] = 1.0 if env.ground else 0.0
         glob[_k.G_GROUND_Z], glob[_k.G_GROUND_K] = env.ground_z_m, env.ground_stiffness_N_per_m
         glob[_k.G_GROUND_D], glob[_k.G_GROUND_MU] = env.ground_damping_Ns_per_m, env.ground_mu
+        glob[_k.G_PATCH] = self.grasp_patch_m
         blocks = np.array([[*b.center_W_m, *b.half_extents_m, b.stiffness_N_per_m, b.damping_Ns_per_m, b.mu]
                            for b in env.blocks], dtype=np.float64).reshape(-1, 9)
         lay, tm = self._lay, self._team
-        vf = np.zeros((lay.n, _k.VF_SIZE + 4 * lay.max_arm))
+        vf = np.zeros((lay.n, _k.VF_SIZE + _k.VF_LINK * lay.max_arm))
         vi = np.zeros((lay.n, _k.VI_SIZE), dtype=np.int64)
+        gpi_rows: list[tuple[int, int]] = []
+        gpf_rows: list[tuple[float, ...]] = []
         for i, veh in enumerate(self.vehicles):
             r = veh.rotors
             vf[i, _k.VF_NORMAL:_k.VF_NORMAL + 3] = veh.normal_O
@@ -324,9 +392,16 @@ class Plant:
             vf[i, _k.VF_ALPHA], vf[i, _k.VF_TMAX], vf[i, _k.VF_CURVE] = (veh.lag_alpha, r.max_thrust_N,
                                                                          r.curve_quadratic_frac)
             vf[i, _k.VF_W:_k.VF_W + 16] = np.asarray(r.wrench_matrix, dtype=np.float64).reshape(16)
+            vf[i, _k.VF_GRASP:_k.VF_GRASP + 3] = veh.grasp_O
+            vf[i, _k.VF_CRASH] = veh.cfg.crash_speed_m_s
             for k, link in enumerate(veh.links):
-                vf[i, _k.VF_SIZE + 4 * k:_k.VF_SIZE + 4 * k + 4] = link
+                vf[i, _k.VF_SIZE + _k.VF_LINK * k:_k.VF_SIZE + _k.VF_LINK * (k + 1)] = link
             vi[i, _k.VI_OFF], vi[i, _k.VI_NARM] = tm.offsets[i], veh.qm.n_arm
+            vi[i, _k.VI_OFFQ], vi[i, _k.VI_P0] = tm.offsets_q[i], len(gpi_rows)
+            for gp in veh.ground_points:  # the vehicle model's joint j is the team's j + (its base joint − 2)
+                gpi_rows.append((gp.joint + tm.base_joints[i] - BASE_JOINT, i))
+                gpf_rows.append((*gp.p_J_m, gp.stiffness_N_per_m, gp.damping_Ns_per_m, gp.slope_max_Ns_per_m))
+            vi[i, _k.VI_P1] = len(gpi_rows)
             vi[i, _k.VI_JBASE], vi[i, _k.VI_JEE], vi[i, _k.VI_FEE] = tm.base_joints[i], tm.ee_joints[i], tm.ee_frames[i]
             att, gyro, acc, pos, vel, th, thd, ft = self._noise[1][i]
             vi[i, _k.VI_QAT] = -1 if att is None else att.start
@@ -335,7 +410,9 @@ class Plant:
                 assert sl is not None
                 vi[i, col] = sl.start
         points = np.array(self._env_points_O, dtype=np.float64).reshape(-1, 3)
-        return _KernelParams(glob, vf, vi, points, blocks)
+        gpi = np.array(gpi_rows, dtype=np.int64).reshape(-1, 2)
+        gpf = np.array(gpf_rows, dtype=np.float64).reshape(-1, _k.GP_SIZE)
+        return _KernelParams(glob, vf, vi, points, blocks, gpi, gpf)
 
     # ------------------------------------------------------------------------------------- sensors
     def sense(self, s: PlantState, rng: np.random.Generator) -> tuple[list[VehicleSensors], ObjectMocap]:
@@ -345,7 +422,7 @@ class Plant:
         z = rng.standard_normal(scales.size) * scales
         x = self._pack(s)
         lay, tm = self._lay, self._team
-        pin.forwardKinematics(tm.model, tm.data, x[lay.q], x[lay.v])
+        pin.forwardKinematics(tm.model, tm.data, x[lay.qp], x[lay.v])
         pin.updateFramePlacements(tm.model, tm.data)
         out = np.empty(lay.sense_size)
         _k.sense(x, z, lay.offsets, self._gravity, self._params.vi, lay.sense_offsets, tm.oMi, tm.oMf, tm.vel, out)
@@ -394,11 +471,12 @@ class Plant:
         return out
 
     def energy(self, s: PlantState) -> float:
-        """Kinetic + gravitational potential energy of vehicles and object (contacts excluded)."""
-        e = 0.0
-        for veh, vs in zip(self.vehicles, s.vehicles, strict=True):
-            e += float(pin.computeKineticEnergy(veh.qm.model, veh.qm.data, vs.q, vs.v))
-            e += float(pin.computePotentialEnergy(veh.qm.model, veh.qm.data, vs.q))
+        """Kinetic + gravitational potential energy of vehicles and object (contacts excluded), of the model
+        the dynamics run on (the team's, with its gravity)."""
+        x, lay, tm = self._pack(s), self._lay, self._team
+        q, v = np.array(x[lay.qp]), np.array(x[lay.v])
+        e = float(pin.computeKineticEnergy(tm.model, tm.data, q, v))
+        e += float(pin.computePotentialEnergy(tm.model, tm.data, q))
         o = s.object
         e += 0.5 * o.mass_kg * float(o.v_W @ o.v_W) + 0.5 * float(o.omega_O @ self.object_inertia @ o.omega_O)
         e -= o.mass_kg * float(self._gravity @ o.p_W)
@@ -471,13 +549,109 @@ def state_is_sane(ps: PlantState, bound_m: float = 1.0e4) -> bool:
     return bool((np.abs(np.concatenate(parts)) < bound_m).all())
 
 
+def _plant_configuration(q_zyx: Arr, n_arm: int) -> Arr:
+    """The plant model's configuration [p; quaternion x, y, z, w; θ] of a ZYX one [p; yaw, pitch, roll; θ]."""
+    q = np.asarray(q_zyx, dtype=np.float64)
+    hy, hp, hr = 0.5 * q[3], 0.5 * q[4], 0.5 * q[5]
+    cy, sy, cp, sp, cr, sr = math.cos(hy), math.sin(hy), math.cos(hp), math.sin(hp), math.cos(hr), math.sin(hr)
+    quat = [cy * cp * sr - sy * sp * cr, cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr,
+            cy * cp * cr + sy * sp * sr]
+    return np.concatenate([q[:3], quat, q[6:6 + n_arm]])
+
+
+@functools.lru_cache(maxsize=32)
+def _effective_masses(v: VehicleConfig, samples: int = 7) -> tuple[dict[str, float], tuple[float, ...]]:
+    """The smallest effective mass (kg, over every direction) at each of the vehicle's ground points
+    (:func:`_ground_point_geometry`), and the smallest effective inertia 1/(M⁻¹)_jj (kg·m²) of each arm joint,
+    over the arm's range (``samples`` values per joint in its limits clipped to ±π; 64 seeded random
+    configurations beyond 3 joints). With the base free, these do not depend on the base's pose: the explicit
+    step's stability bounds at the contact and joint-limit dampers (:data:`qmhil.plant._kernels.STEP_SHARE`)."""
+    qm = build_qm_model(v, base="quaternion")
+    model, data = qm.model, qm.data
+    m = qm.n_arm
+    ranges = [np.linspace(max(lk.lower_rad, -math.pi), min(lk.upper_rad, math.pi), samples) for lk in v.links]
+    if m <= 3:
+        grid = np.stack(np.meshgrid(*ranges, indexing="ij"), axis=-1).reshape(-1, m)
+    else:
+        rng = np.random.default_rng(0)
+        grid = np.stack([rng.uniform(r[0], r[-1], 64) for r in ranges], axis=-1)
+    geometry = _ground_point_geometry(v, qm)
+    m_pts = {name: math.inf for name, _, _ in geometry}
+    i_joint = [math.inf] * m
+    q = pin.neutral(model)
+    for theta in grid:
+        q[7:] = theta
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        Minv = np.linalg.inv(M)
+        pin.computeJointJacobians(model, data, q)
+        for k in range(m):
+            i_joint[k] = min(i_joint[k], 1.0 / Minv[6 + k, 6 + k])
+        for name, joint, p_J in geometry:
+            J = pin.getJointJacobian(model, data, joint, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            r_W = data.oMi[joint].rotation @ np.asarray(p_J)
+            Jp = J[:3] - np.cross(r_W, J[3:].T).T  # v_point = v_joint + ω × r
+            lam = np.linalg.eigvalsh(Jp @ Minv @ Jp.T)[-1]
+            m_pts[name] = min(m_pts[name], 1.0 / lam)
+    return m_pts, tuple(i_joint)
+
+
+def _ground_point_geometry(v: VehicleConfig, qm: QMModel) -> list[tuple[str, int, tuple[float, float, float]]]:
+    """(name, joint of the vehicle's model, point in the joint's frame) of every point of the vehicle that
+    touches the ground: the four rotor hubs (the rotor disc's edge at the arms' ends), four landing-gear feet
+    ``landing_gear_height_m`` below the base under the arms at half their length, every arm joint's axis and
+    the end-effector tip. The arm's links are segments between these, which a plane cannot cut without one of
+    them below it."""
+    lay = rotor_layout(v.rotors)
+    h = float(v.landing_gear_height_m)
+    out: list[tuple[str, int, tuple[float, float, float]]] = []
+    for r, (x, y) in enumerate(np.asarray(lay.positions_B_m).tolist()):
+        out.append((f"hub{r + 1}", BASE_JOINT, (float(x), float(y), 0.0)))
+    for r, (x, y) in enumerate(np.asarray(lay.positions_B_m).tolist()):
+        out.append((f"foot{r + 1}", BASE_JOINT, (0.5 * x, 0.5 * y, h)))
+    for k in range(qm.n_arm):
+        out.append((f"joint{k + 1}", BASE_JOINT + 1 + k, (0.0, 0.0, 0.0)))
+    tip = np.asarray(qm.model.frames[qm.ee_frame].placement.translation, dtype=float).tolist()
+    out.append(("tip", qm.ee_joint, (tip[0], tip[1], tip[2])))
+    return out
+
+
+def _ground_points(v: VehicleConfig, pm: QMModel, m_pts: dict[str, float], stiffness: float, damping: float,
+                   dt: float) -> tuple[GroundPoint, ...]:
+    """The vehicle's ground points with their contact gains: the ground's stiffness and damping per point
+    (``environment.ground_*``, the object's), each damper held to the point's step bound
+    ``STEP_SHARE · m_eff_min / dt`` and the stiffness to damping/dt (an explicit step needs d > k dt / 2)."""
+    out = []
+    for name, joint, p_J in _ground_point_geometry(v, pm):
+        c_max = _k.STEP_SHARE * m_pts[name] / dt
+        d = min(damping, c_max)
+        out.append(GroundPoint(name, joint, p_J, float(m_pts[name]), float(min(stiffness, d / dt)), float(d),
+                               float(c_max)))
+    return tuple(out)
+
+
+def _joint_limit_gains(vehicle: str, k: int, viscous: float, inertia: float, dt: float) -> tuple[float, float]:
+    """The joint-limit spring and damper of arm joint ``k`` as the explicit step takes them: the damper held to
+    ``STEP_SHARE · I_min / dt``, the spring to damping/dt; a viscous friction beyond that bound is a
+    configuration the plant cannot integrate (ValueError)."""
+    c_max = _k.STEP_SHARE * inertia / dt
+    if viscous > c_max:
+        raise ValueError(f"vehicle {vehicle!r}, link {k + 1}: viscous friction {viscous:g} N·m·s/rad exceeds "
+                         f"{c_max:.3g}, what the plant's explicit {dt * 1e3:g} ms step takes on its smallest "
+                         f"effective inertia ({inertia:.3g} kg·m²)")
+    d = float(min(_k.JOINT_LIMIT_DAMPING, c_max))
+    return float(min(_k.JOINT_LIMIT_STIFFNESS, d / dt)), d
+
+
 @dataclass(frozen=True)
 class _KernelParams:
     glob: Arr  # scalars, indexed by _kernels.G_*
-    vf: Arr  # (N, VF_SIZE + 4 m_max) per-vehicle floats, _kernels.VF_*
+    vf: Arr  # (N, VF_SIZE + VF_LINK m_max) per-vehicle floats, _kernels.VF_*
     vi: NDArray[np.int64]  # (N, VI_SIZE) per-vehicle indices, _kernels.VI_*
     points_O: Arr  # (k, 3) the object's environment contact points
     blocks: Arr  # (b, 9) centre, half extents, stiffness, damping, μ
+    gpi: NDArray[np.int64]  # (P, 2) vehicles' ground points: team joint, vehicle
+    gpf: Arr  # (P, GP_SIZE) point in the joint frame, stiffness, damping, largest damper slope
 
 
 class _Team:
@@ -490,7 +664,7 @@ class _Team:
     def __init__(self, vehicles: tuple[_Vehicle, ...]) -> None:
         model: pin.Model | None = None
         for i, veh in enumerate(vehicles):
-            m = pin.Model(veh.qm.model)
+            m = pin.Model(veh.pm.model)
             for j in range(1, m.njoints):
                 m.names[j] = f"{i}/{m.names[j]}"
             for k in range(m.nframes):
@@ -499,32 +673,34 @@ class _Team:
                 m.frames[k] = fr
             model = m if model is None else pin.appendModel(model, m, 0, pin.SE3.Identity())
         assert model is not None
-        g = np.array(vehicles[0].qm.model.gravity.vector)
+        g = np.array(vehicles[0].pm.model.gravity.vector)
         for veh in vehicles:
-            if not np.array_equal(np.array(veh.qm.model.gravity.vector), g):
+            if not np.array_equal(np.array(veh.pm.model.gravity.vector), g):
                 raise ValueError("the vehicles' models have different gravity")
         model.gravity = pin.Motion(g)
-        if model.nq != model.nv:
-            raise ValueError("the plant integrates q + v dt: every joint must be a vector-space joint")
         self.model = model
         self.data = model.createData()
-        self.offsets: list[int] = []
+        self.offsets: list[int] = []  # each vehicle's offset in the team's v
+        self.offsets_q: list[int] = []  # and in its q
         self.base_joints: list[int] = []
         self.ee_joints: list[int] = []
         self.ee_frames: list[int] = []
         self.ee_placement: list[Arr] = []
         for i, veh in enumerate(vehicles):
-            vm = veh.qm.model
+            vm = veh.pm.model
             ids = [int(model.getJointId(f"{i}/{vm.names[j]}")) for j in range(1, vm.njoints)]
-            off = int(model.joints[ids[0]].idx_v)
+            off, off_q = int(model.joints[ids[0]].idx_v), int(model.joints[ids[0]].idx_q)
             for j, tj in zip(range(1, vm.njoints), ids, strict=True):
                 jm, jv = model.joints[tj], vm.joints[j]
-                if jm.idx_v != off + jv.idx_v or jm.idx_q != off + jv.idx_q:
+                if jm.idx_v != off + jv.idx_v or jm.idx_q != off_q + jv.idx_q:
                     raise ValueError(f"vehicle {i}: the team model's coordinates are not contiguous")
+            if (vm.nq, vm.nv) != (7 + veh.pm.n_arm, 6 + veh.pm.n_arm) or vm.joints[BASE_JOINT].nq != 4:
+                raise ValueError(f"vehicle {i}: the plant integrates [translation; quaternion; revolute arm] bases")
             self.offsets.append(off)
+            self.offsets_q.append(off_q)
             self.base_joints.append(ids[BASE_JOINT - 1])
-            self.ee_joints.append(ids[veh.qm.ee_joint - 1])
-            fr = vm.frames[veh.qm.ee_frame]
+            self.ee_joints.append(ids[veh.pm.ee_joint - 1])
+            fr = vm.frames[veh.pm.ee_frame]
             self.ee_frames.append(int(model.getFrameId(f"{i}/{fr.name}")))
             self.ee_placement.append(np.array(fr.placement.translation, dtype=np.float64))
             if self.ee_joints[-1] == self.base_joints[-1]:
@@ -533,9 +709,8 @@ class _Team:
         for _ in range(model.njoints):
             self.fext.append(pin.Force.Zero())
         self.tau = np.zeros(model.nv)
-        self.work = np.zeros((8, model.nv))  # rows: the RK4 stages' (q, v) pairs, then a2, a3
-        self.work_q = (self.work[0], self.work[2], self.work[4])
-        self.work_v = (self.work[1], self.work[3], self.work[5])
+        self.work_q = np.zeros((3, model.nq))  # the RK4 stages' configurations (calls 2-4)
+        self.work_v = np.zeros((8, model.nv))  # their velocities, local-coordinate rates, a2, a3 (rk4_stage)
         self.oMi = _se3_rows(self.data.oMi, model.njoints)
         self.oMf = _se3_rows(self.data.oMf, model.nframes)
         self.vel = _vec6_rows(self.data.v, model.njoints)
@@ -546,7 +721,12 @@ class _Team:
         """The storage views read what Pinocchio's accessors read (else the layout assumption is wrong)."""
         model, data = self.model, self.data
         rng = np.random.default_rng(0)
-        pin.forwardKinematics(model, data, rng.normal(size=model.nq), rng.normal(size=model.nv))
+        q = rng.normal(size=model.nq)
+        for j in range(1, model.njoints):
+            if model.joints[j].nq == 4:  # a base quaternion: unit
+                iq = model.joints[j].idx_q
+                q[iq:iq + 4] /= np.linalg.norm(q[iq:iq + 4])
+        pin.forwardKinematics(model, data, q, rng.normal(size=model.nv))
         pin.updateFramePlacements(model, data)
         ok = True
         for rows, vec, n in ((self.oMi, data.oMi, model.njoints), (self.oMf, data.oMf, model.nframes)):
@@ -565,32 +745,35 @@ class _Team:
 
 
 class _Layout:
-    """Offsets of the flat state block (float64): Q, V, A (team vectors, vehicle i at its team offset), rotor
-    thrusts (4N), anchors (3N), contact forces (3N), object (p, v, q, ω, a: 16), environment force (3),
-    then the scalars f_n, f_t, margin, engaged, slipping (N each), env contact, new slips, new losses; and
-    of the sensor block."""
+    """Offsets of the flat state block (float64): Q (the ZYX output configuration), V, A (team vectors, vehicle i
+    at its team v offset), rotor thrusts (4N), anchors (3N), contact forces (3N), object (p, v, q, ω, a: 16),
+    environment force (3), QP (the plant configuration, vehicle i at its team q offset), then the scalars f_n,
+    f_t, margin, engaged, slipping, on ground, crashes, touchdowns, impact speed, max impact speed (N each), env
+    contact, new slips, new losses, new saturated inputs, new non-finite inputs; and of the sensor block."""
 
     def __init__(self, vehicles: tuple[_Vehicle, ...], team: _Team) -> None:
         n = self.n = len(vehicles)
         self.max_arm = max(veh.qm.n_arm for veh in vehicles)
-        nv = int(team.model.nv)
-        sizes = [nv, nv, nv, 4 * n, 3 * n, 3 * n, 16, 3, n, n, n, n, n, 1, 1, 1]
+        nv, nq = int(team.model.nv), int(team.model.nq)
+        sizes = [nv, nv, nv, 4 * n, 3 * n, 3 * n, 16, 3, nq] + [n] * 10 + [1] * 5
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         assert starts.size == _k.L_SIZE
         self.offsets = starts
         self.size = int(sum(sizes))
         st = [int(x) for x in starts]
         self.q = slice(st[_k.L_Q], st[_k.L_Q] + nv)
+        self.qp = slice(st[_k.L_QP], st[_k.L_QP] + nq)
         self.v = slice(st[_k.L_V], st[_k.L_V] + nv)
         self.scalars = slice(st[_k.L_FN], self.size)
         self.vehicle_slices = []
         self.contact_slices = []
         for i, veh in enumerate(vehicles):
-            o, m = team.offsets[i], veh.qm.nv
+            o, oq, m, mq = team.offsets[i], team.offsets_q[i], veh.pm.nv, veh.pm.nq
             self.vehicle_slices.append((slice(st[_k.L_Q] + o, st[_k.L_Q] + o + m),
                                         slice(st[_k.L_V] + o, st[_k.L_V] + o + m),
                                         slice(st[_k.L_THR] + 4 * i, st[_k.L_THR] + 4 * i + 4),
-                                        slice(st[_k.L_A] + o, st[_k.L_A] + o + m)))
+                                        slice(st[_k.L_A] + o, st[_k.L_A] + o + m),
+                                        slice(st[_k.L_QP] + oq, st[_k.L_QP] + oq + mq)))
             self.contact_slices.append((slice(st[_k.L_ANC] + 3 * i, st[_k.L_ANC] + 3 * i + 3),
                                         slice(st[_k.L_FE] + 3 * i, st[_k.L_FE] + 3 * i + 3)))
         ob = st[_k.L_OBJ]

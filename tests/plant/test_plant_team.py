@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from qmhil.config import load_scenario
-from qmhil.plant import ContactState, Plant, VehicleState
+from qmhil.plant import ContactState, Plant, VehicleState, physics
 
 
 @pytest.fixture(scope="module", params=["configs/paper_fig5.toml", "configs/transport6.toml"])
@@ -16,8 +16,14 @@ def plant(request):
 
 
 def _random_team_state(pl, rng):
-    qs = [rng.normal(size=veh.qm.nq) * 0.3 for veh in pl.vehicles]
-    vs = [rng.normal(size=veh.qm.nv) for veh in pl.vehicles]
+    """Random plant configurations (unit base quaternions) and velocities of each vehicle's plant model."""
+    qs = []
+    for veh in pl.vehicles:
+        q = rng.normal(size=veh.pm.nq) * 0.3
+        q[3:7] = rng.normal(size=4)
+        q[3:7] /= np.linalg.norm(q[3:7])
+        qs.append(q)
+    vs = [rng.normal(size=veh.pm.nv) for veh in pl.vehicles]
     return qs, vs
 
 
@@ -26,15 +32,15 @@ def test_team_aba_is_each_vehicles_aba(plant):
     tm, rng = plant._team, np.random.default_rng(1)
     for _ in range(5):
         qs, vs = _random_team_state(plant, rng)
-        taus = [rng.normal(size=veh.qm.nv) for veh in plant.vehicles]
+        taus = [rng.normal(size=veh.pm.nv) for veh in plant.vehicles]
         fexts, expected = [], []
         for i, veh in enumerate(plant.vehicles):
             f = pin.StdVec_Force()
-            for _ in range(veh.qm.model.njoints):
+            for _ in range(veh.pm.model.njoints):
                 f.append(pin.Force(rng.normal(size=6)))
             fexts.append(f)
-            expected.append(pin.aba(veh.qm.model, veh.qm.data, qs[i], vs[i], taus[i], f))
-            for j in range(1, veh.qm.model.njoints):
+            expected.append(pin.aba(veh.pm.model, veh.pm.data, qs[i], vs[i], taus[i], f))
+            for j in range(1, veh.pm.model.njoints):
                 tm.fext_rows[tm.base_joints[i] - 2 + j] = f[j].vector
         q, v, tau = np.concatenate(qs), np.concatenate(vs), np.concatenate(taus)
         got = pin.aba(tm.model, tm.data, q, v, tau, tm.fext)
@@ -50,15 +56,15 @@ def test_storage_views_read_the_kinematics(plant):
     pin.forwardKinematics(tm.model, tm.data, np.concatenate(qs), np.concatenate(vs))
     pin.updateFramePlacements(tm.model, tm.data)
     for i, veh in enumerate(plant.vehicles):
-        model, data = veh.qm.model, veh.qm.data
+        model, data = veh.pm.model, veh.pm.data
         pin.forwardKinematics(model, data, qs[i], vs[i])
-        pin.updateFramePlacement(model, data, veh.qm.ee_frame)
+        pin.updateFramePlacement(model, data, veh.pm.ee_frame)
         fr = tm.ee_frames[i]
-        np.testing.assert_array_equal(tm.oMf[fr, 9:], data.oMf[veh.qm.ee_frame].translation)
-        np.testing.assert_array_equal(tm.oMf[fr, :9].reshape(3, 3, order="F"), data.oMf[veh.qm.ee_frame].rotation)
+        np.testing.assert_array_equal(tm.oMf[fr, 9:], data.oMf[veh.pm.ee_frame].translation)
+        np.testing.assert_array_equal(tm.oMf[fr, :9].reshape(3, 3, order="F"), data.oMf[veh.pm.ee_frame].rotation)
         jb = tm.base_joints[i]
         np.testing.assert_array_equal(tm.vel[jb, 3:], data.v[2].angular)
-        v_e = pin.getFrameVelocity(model, data, veh.qm.ee_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).linear
+        v_e = pin.getFrameVelocity(model, data, veh.pm.ee_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).linear
         je, pl = tm.ee_joints[i], tm.ee_placement[i]
         v_loc = tm.vel[je, :3] + np.cross(tm.vel[je, 3:], pl)
         np.testing.assert_allclose(tm.oMi[je, :9].reshape(3, 3, order="F") @ v_loc, v_e, rtol=0, atol=1e-14)
@@ -72,8 +78,8 @@ def test_step_from_a_rebuilt_state_is_the_same(plant):
     for _ in range(20):
         s = plant.step(s, 0.4 + 0.1 * rng.random((n, 4)), rng.normal(size=(n, m)))
     copy = dataclasses.replace(
-        s, vehicles=tuple(VehicleState(v.q.copy(), v.v.copy(), v.rotor_thrust_N.copy(), v.a.copy())
-                          for v in s.vehicles),
+        s, vehicles=tuple(dataclasses.replace(v, q=v.q.copy(), v=v.v.copy(), rotor_thrust_N=v.rotor_thrust_N.copy(),
+                                              a=v.a.copy(), q_plant=v.q_plant.copy()) for v in s.vehicles),
         contacts=tuple(dataclasses.replace(c, anchor_O=c.anchor_O.copy(), f_e_W=c.f_e_W.copy()) for c in s.contacts),
         object=dataclasses.replace(s.object, p_W=s.object.p_W.copy()))
     u, tau = 0.4 + 0.1 * rng.random((n, 4)), rng.normal(size=(n, m))
@@ -101,21 +107,55 @@ def test_free_contact_leaves_the_dynamics_to_pinocchio():
     n, m = len(pl.vehicles), pl._lay.max_arm
     out = pl.step(s, np.zeros((n, 4)), np.zeros((n, m)))
     dt = pl.dt_s
-    for veh, vs, vn in zip(pl.vehicles, s.vehicles, out.vehicles, strict=True):
-        tau = np.zeros(veh.qm.nv)
-        tau[6:] = -np.array([lk[1] for lk in veh.links]) * vs.v[6:]
-        fext = pin.StdVec_Force()
-        for _ in range(veh.qm.model.njoints):
-            fext.append(pin.Force.Zero())
-        def f(q, v, tau=tau, fext=fext, veh=veh):
-            return pin.aba(veh.qm.model, veh.qm.data, q, v, tau, fext)
-        k1 = f(vs.q, vs.v)
-        k2 = f(vs.q + 0.5 * dt * vs.v, vs.v + 0.5 * dt * k1)
-        k3 = f(vs.q + 0.5 * dt * (vs.v + 0.5 * dt * k1), vs.v + 0.5 * dt * k2)
-        k4 = f(vs.q + dt * (vs.v + 0.5 * dt * k2), vs.v + dt * k3)
-        v_new = vs.v + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        np.testing.assert_allclose(vn.v, v_new, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(vn.a, k1, rtol=0, atol=1e-12)
+    rng = np.random.default_rng(4)
+    # and from a tumbling state (near the ZYX chart's pitch singularity, spinning)
+    tumbling = dataclasses.replace(s, vehicles=tuple(
+        VehicleState(np.concatenate([v.q[:3], [0.3, 1.5, -2.0], v.q[6:]]), rng.normal(size=v.v.size) * 5.0,
+                     np.zeros(4), v.a) for v in s.vehicles))
+    out_t = pl.step(tumbling, np.zeros((n, 4)), np.zeros((n, m)))
+    for start, end in ((s, out), (tumbling, out_t)):
+        for veh, vs, vn in zip(pl.vehicles, start.vehicles, end.vehicles, strict=True):
+            _assert_rkmk_step(veh, vs, vn, dt)
+
+
+def _assert_rkmk_step(veh, vs, vn, dt):
+    """One plant step of a free vehicle is Runge-Kutta-Munthe-Kaas of pin.aba on its plant model: stage
+    configurations q0 ⊕ u (pin.integrate), base-rotation rates Jexp3(u)⁻¹ ω (Pinocchio's right Jacobian)."""
+    model, data = veh.pm.model, veh.pm.data
+    tau = np.zeros(veh.pm.nv)
+    tau[6:] = -np.array([lk[1] for lk in veh.links]) * vs.v[6:]
+    fext = pin.StdVec_Force()
+    for _ in range(model.njoints):
+        fext.append(pin.Force.Zero())
+    q0 = physics._plant_configuration(vs.q, veh.qm.n_arm)
+
+    def rates(u, v):  # the local coordinates' rate at q0 ⊕ u with velocity v
+        k = v.copy()
+        k[3:6] = np.linalg.solve(pin.Jexp3(u[3:6]), v[3:6])
+        return k
+
+    def acc(u, v):
+        return pin.aba(model, data, pin.integrate(model, q0, u), v, tau, fext)
+
+    v0 = vs.v
+    a1 = acc(np.zeros_like(v0), v0)
+    k1 = v0
+    u2, v2 = 0.5 * dt * k1, v0 + 0.5 * dt * a1
+    k2, a2 = rates(u2, v2), acc(u2, v2)
+    u3, v3 = 0.5 * dt * k2, v0 + 0.5 * dt * a2
+    k3, a3 = rates(u3, v3), acc(u3, v3)
+    u4, v4 = dt * k3, v0 + dt * a3
+    k4, a4 = rates(u4, v4), acc(u4, v4)
+    q_new = pin.integrate(model, q0, dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4))
+    v_new = v0 + dt / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+    np.testing.assert_allclose(vn.v, v_new, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(vn.a, a1, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(vn.q_plant[:3], q_new[:3], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(vn.q_plant[7:], q_new[7:], rtol=0, atol=1e-14)
+    assert min(np.abs(vn.q_plant[3:7] - q_new[3:7]).max(), np.abs(vn.q_plant[3:7] + q_new[3:7]).max()) < 1e-14
+    # the output configuration is its ZYX chart: the same base rotation
+    R_out = pin.rpy.rpyToMatrix(vn.q[5], vn.q[4], vn.q[3])
+    np.testing.assert_allclose(R_out, pin.Quaternion(q_new[3:7]).toRotationMatrix(), rtol=0, atol=1e-12)
 
 
 def test_environment_block_contact_closed_form():
