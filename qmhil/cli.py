@@ -91,8 +91,8 @@ def run_main(scenario: str, out: str | None = None, duration_s: float | None = N
     if not quiet:
         print(json.dumps(summary, indent=2))
     if result.diverged_at_s is not None:
-        print(f"qmhil: {sc.name}: the closed loop diverged at t = {result.diverged_at_s:.3f} s (non-finite or "
-              f"unbounded plant state); the run stopped there, {out_dir}/summary.json and run.mcap cover it",
+        print(f"qmhil: {sc.name}: the closed loop diverged at t = {result.diverged_at_s:.3f} s (non-finite "
+              f"plant state); the run stopped there, {out_dir}/summary.json and run.mcap cover it",
               file=sys.stderr)
         return 1
     return 0

@@ -44,6 +44,7 @@ __all__ = [
     "ArmCommand",
     "AllocationReport",
     "PlantTruth",
+    "GroundEvent",
     "MessageError",
     "encode",
     "decode",
@@ -255,6 +256,15 @@ class AllocationReport(BusMessage, frozen=True, kw_only=True):
     loop: LoopStats = msgspec.field(default_factory=LoopStats)
 
 
+class GroundEvent(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A vehicle's touchdown: when, and the normal speed of its first contact point."""
+
+    vehicle: int
+    t_s: float
+    """Scenario time, s."""
+    impact_speed_m_s: float
+
+
 class PlantTruth(BusMessage, frozen=True, kw_only=True):
     """``plant/truth``: SITL ground truth for the recorder and the run summary (no node subscribes)."""
 
@@ -280,6 +290,17 @@ class PlantTruth(BusMessage, frozen=True, kw_only=True):
     vehicle_q: tuple[tuple[float, ...], ...] = ()
     """Each vehicle's generalised coordinates (base position NED, ZYX angles yaw-pitch-roll, arm joints), for
     the recorder's Foxglove scene."""
+    vehicle_on_ground: tuple[bool, ...] = ()
+    """Each vehicle: some contact point of it touches the ground."""
+    crashes: tuple[GroundEvent, ...] = ()
+    """Every touchdown since the release faster than the vehicle's crash speed (the first 1000)."""
+    touchdowns: tuple[GroundEvent, ...] = ()
+    """Every gentle touchdown (landing) since the release (the first 1000)."""
+    inputs_saturated: int = 0
+    """Motor command / joint torque samples saturated at the plant's input since the release."""
+    inputs_nonfinite: int = 0
+    """Non-finite input samples (taken as 0) since the release."""
+
 
 
 MESSAGE_TYPES: dict[str, type[BusMessage]] = {

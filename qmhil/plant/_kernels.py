@@ -90,8 +90,8 @@ GP_SIZE = 6
 # layout of the state block (see Layout in physics.py): offsets passed as an int array
 L_Q, L_V, L_A, L_THR, L_ANC, L_FE, L_OBJ, L_FENV, L_QP = range(9)
 L_FN, L_FT, L_MARGIN, L_ENG, L_SLIP, L_GND, L_CRASH, L_LAND, L_IMP, L_IMPMAX = range(9, 19)
-L_ENV, L_NSLIP, L_NLOSS, L_NSAT, L_NNAN = range(19, 24)
-L_SIZE = 24
+L_ENV, L_NSLIP, L_NLOSS, L_NSAT, L_NNAN, L_NGCH = range(19, 25)
+L_SIZE = 25
 
 
 # ----------------------------------------------------------------------------------------- small algebra
@@ -379,9 +379,9 @@ def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: 
 
     Reads the state block ``x``; writes into ``out`` (the next state's block) the contacts, slip/loss
     counts, the object's new state, the environment force, the lagged rotor thrusts, each vehicle's ground
-    state (on-ground flag, touchdown and crash counts, impact speeds) and the counts of saturated and non-finite
-    inputs; writes the ABA inputs ``fext`` (rotor wrench on each base, contact force on each end-effector
-    joint, ground forces on the joints of touching points) and ``tau``.
+    state (on-ground flag, touchdown and crash counts, impact speeds), the counts of saturated and non-finite
+    inputs and of on-ground flag changes; writes the ABA inputs ``fext`` (rotor wrench on each base, contact
+    force on each end-effector joint, ground forces on the joints of touching points) and ``tau``.
 
     Inputs at the plant's boundary, as the hardware takes them: a motor command outside [0, 1] is saturated
     there, a joint torque beyond ±its limit to the limit (each such sample counted, ``L_NSAT``); a non-finite
@@ -394,6 +394,7 @@ def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: 
     patch = glob[G_PATCH]
     n_sat = 0
     n_nan = 0
+    n_gch = 0
     dt = glob[G_DT]
     k_o, d_o, mu = glob[G_K_O], glob[G_D_O], glob[G_MU]
     o = lay[L_OBJ]
@@ -543,6 +544,8 @@ def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: 
             elif was and pen_max < -GROUND_CLEAR_M:
                 on = False
         out[lay[L_GND] + iv] = 1.0 if on else 0.0
+        if on != was:
+            n_gch += 1
     env = np.empty(6)
     touching = environment(p_o, v_o, R_o, omega_W, points_O, blocks, glob, env)
     # object: semi-implicit Euler
@@ -573,6 +576,7 @@ def step_inputs(x: Arr, out: Arr, lay: NDArray[np.int64], mass: float, gravity: 
     out[lay[L_NLOSS]] = losses
     out[lay[L_NSAT]] = n_sat
     out[lay[L_NNAN]] = n_nan
+    out[lay[L_NGCH]] = n_gch
 
 
 @njit(cache=True, error_model="numpy")

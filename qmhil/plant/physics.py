@@ -105,6 +105,8 @@ class PlantState:
     """Input samples (one motor command or joint torque of one step) beyond the actuator's range, saturated."""
     inputs_nonfinite: int = 0
     """Non-finite input samples (NaN, ±inf), taken as 0: motor stopped, joint unpowered."""
+    ground_changes: int = 0
+    """Changes of the vehicles' on-ground flags so far (touchdowns and lift-offs): one number to watch."""
 
     @property
     def crashes(self) -> int:
@@ -312,7 +314,7 @@ class Plant:
         scal += [float(c.engaged) for c in cs] + [float(c.slipping) for c in cs]
         scal += [float(v.on_ground) for v in vs] + [float(v.crashes) for v in vs] + [float(v.touchdowns) for v in vs]
         scal += [float(v.impact_speed_m_s) for v in vs] + [float(v.max_impact_speed_m_s) for v in vs]
-        scal += [float(s.env_in_contact), 0.0, 0.0, 0.0, 0.0]
+        scal += [float(s.env_in_contact), 0.0, 0.0, 0.0, 0.0, 0.0]
         parts = [v.q for v in vs] + [v.v for v in vs] + [v.a for v in vs] + [v.rotor_thrust_N for v in vs]
         parts += [c.anchor_O for c in cs] + [c.f_e_W for c in cs]
         parts += [o.p_W, o.v_W, o.q_WO, o.omega_O, o.a_W, s.f_env_W]
@@ -340,7 +342,8 @@ class Plant:
         e = 10 * n
         ps = _new_plant_state(t_ns, vehicles, new_obj, contacts, out[lay.f_env], sc[e] != 0.0,
                               s.slip_events + int(sc[e + 1]), s.contact_losses + int(sc[e + 2]), faults_applied,
-                              s.inputs_saturated + int(sc[e + 3]), s.inputs_nonfinite + int(sc[e + 4]))
+                              s.inputs_saturated + int(sc[e + 3]), s.inputs_nonfinite + int(sc[e + 4]),
+                              s.ground_changes + int(sc[e + 5]))
         self._last = (ps, out)
         return ps
 
@@ -749,13 +752,14 @@ class _Layout:
     at its team v offset), rotor thrusts (4N), anchors (3N), contact forces (3N), object (p, v, q, ω, a: 16),
     environment force (3), QP (the plant configuration, vehicle i at its team q offset), then the scalars f_n,
     f_t, margin, engaged, slipping, on ground, crashes, touchdowns, impact speed, max impact speed (N each), env
-    contact, new slips, new losses, new saturated inputs, new non-finite inputs; and of the sensor block."""
+    contact, new slips, new losses, new saturated inputs, new non-finite inputs, new on-ground changes; and of the
+    sensor block."""
 
     def __init__(self, vehicles: tuple[_Vehicle, ...], team: _Team) -> None:
         n = self.n = len(vehicles)
         self.max_arm = max(veh.qm.n_arm for veh in vehicles)
         nv, nq = int(team.model.nv), int(team.model.nq)
-        sizes = [nv, nv, nv, 4 * n, 3 * n, 3 * n, 16, 3, nq] + [n] * 10 + [1] * 5
+        sizes = [nv, nv, nv, 4 * n, 3 * n, 3 * n, 16, 3, nq] + [n] * 10 + [1] * 6
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         assert starts.size == _k.L_SIZE
         self.offsets = starts

@@ -77,13 +77,18 @@ def initial_plant_state(sc: Scenario, plant: Plant) -> PlantState:
 
 
 class ContactLog:
-    """Contact events over every physics step (the summary's friction margin and new-contact times)."""
+    """Contact events over every physics step (the summary's friction margin, new-contact times, and the
+    vehicles' crashes and touchdowns with their impact speeds)."""
 
     def __init__(self, n: int) -> None:
         self.min_margin = math.inf
         self.new_contact_t: list[float] = []
+        self.crashes: list[bm.GroundEvent] = []
+        self.touchdowns: list[bm.GroundEvent] = []
         self._engaged = [True] * n  # every grasp starts engaged
         self._env = False
+        self._ground_changes = 0
+        self._counts = [(0, 0)] * n  # per vehicle (crashes, touchdowns) seen
 
     def on_plant(self, ps: PlantState) -> None:
         t = ps.t_ns * 1e-9
@@ -97,6 +102,15 @@ class ContactLog:
         if ps.env_in_contact and not self._env:
             self.new_contact_t.append(t)
         self._env = bool(ps.env_in_contact)
+        if ps.ground_changes != self._ground_changes:  # a touchdown or a lift-off somewhere (rare)
+            self._ground_changes = ps.ground_changes
+            for i, v in enumerate(ps.vehicles):
+                c0, d0 = self._counts[i]
+                if (v.crashes, v.touchdowns) == (c0, d0):
+                    continue
+                ev = bm.GroundEvent(vehicle=i, t_s=round(t, 6), impact_speed_m_s=float(v.impact_speed_m_s))
+                (self.crashes if v.crashes > c0 else self.touchdowns).append(ev)
+                self._counts[i] = (v.crashes, v.touchdowns)
 
 
 class NodeSync:
@@ -394,6 +408,10 @@ def _run(sc: Scenario, aps: list[_Autopilot], pubs: _Pubs, stop: threading.Event
             "round_trip_us": {role: {"p50": _pct(v, 50), "p99": _pct(v, 99)} for role, v in round_trip_us.items()},
         },
         "slip_events": ps.slip_events,
+        "crashes": len(metrics.crashes),
+        "touchdowns": len(metrics.touchdowns),
+        "inputs_saturated": ps.inputs_saturated,
+        "inputs_nonfinite": ps.inputs_nonfinite,
     }
 
 
@@ -427,6 +445,9 @@ def _truth(t: int, phase: bm.Phase, ps: PlantState, metrics: ContactLog, rtf: fl
         min_friction_margin_N=float(margin) if np.isfinite(margin) else None,
         new_contacts_s=tuple(round(x, 6) for x in metrics.new_contact_t[:_MAX_NEW_CONTACTS]),
         realtime_factor=float(rtf), loop=loop, vehicle_q=tuple(tuple(float(x) for x in v.q) for v in ps.vehicles),
+        vehicle_on_ground=tuple(bool(v.on_ground) for v in ps.vehicles),
+        crashes=tuple(metrics.crashes[:_MAX_NEW_CONTACTS]), touchdowns=tuple(metrics.touchdowns[:_MAX_NEW_CONTACTS]),
+        inputs_saturated=int(ps.inputs_saturated), inputs_nonfinite=int(ps.inputs_nonfinite),
     )  # fmt: skip
 
 

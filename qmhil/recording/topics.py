@@ -45,6 +45,9 @@ from qmhil.recording.writer import TopicSpec
 __all__ = ["SPECS", "RunTopics", "schema_for", "plant_truth"]
 
 Sink = Callable[[str, int, dict[str, Any]], None]
+_Tick = tuple[int, list[bool], bool, int, int, int, Any]
+"""A plant tick for ``truth/tick``: t_ns, engaged flags, env contact, slips, losses, on-ground changes (the
+fields whose change emits a message) and its plant state (the vehicles' ground fields, the input counters)."""
 
 SCENE_HZ = 20.0
 TRUTH_DECIMATION = 10  # plant/truth every 10th plant tick
@@ -91,15 +94,31 @@ SPECS: dict[str, TopicSpec] = {
     "truth/tick": TopicSpec("qmhil.truth.Tick", _stamped("qmhil.truth.Tick", {
         "engaged": arr(BOOL), "margin_min_N": NUM | {"description": "smallest μ f_n − |f_t| over engaged grasps"},
         "env_contact": BOOL, "slip_events": INT, "contact_losses": INT,
+        "on_ground": arr(BOOL) | {"description": "per vehicle: some contact point of it touches the ground"},
+        "crashes": arr(INT) | {"description": "per vehicle: touchdowns so far faster than its crash speed"},
+        "touchdowns": arr(INT) | {"description": "per vehicle: gentle touchdowns (landings) so far"},
+        "impact_speed_m_s": _NUMS | {"description": "per vehicle: normal speed of its latest touchdown's first "
+                                                    "contact point, m/s (0 before any)"},
+        "inputs_saturated": INT | {"description": "motor command / joint torque samples saturated at the plant's "
+                                                 "input so far"},
+        "inputs_nonfinite": INT | {"description": "non-finite input samples (taken as 0) so far"},
     }, "what the metrics need of every plant tick: one message per window of plant ticks (the runner's: an agent "
-       "period) and one at each tick where a grasp engages or releases, the environment contact changes or a "
-       "counter moves; the flags and counters are the message's tick's, the margin the smallest over the ticks "
-       "since the previous message")),
+       "period) and one at each tick where a grasp engages or releases, the environment contact or a vehicle's "
+       "ground contact changes or an event counter moves; the flags and counters are the message's tick's, the "
+       "margin the smallest over the ticks since the previous message")),
     "plant/truth": TopicSpec("qmhil.truth.Plant", _stamped("qmhil.truth.Plant", {
         "object": obj({"p_W": vec(3), "v_W": vec(3), "q_WO": vec(4), "mass_kg": NUM}),
-        "vehicles": arr(obj({"q": _NUMS | {"description": "[p_WB; yaw, pitch, roll; θ]"}, "v": _NUMS,
-                             "rotor_thrust_N": vec(4)})),
+        "vehicles": arr(obj({
+            "q": _NUMS | {"description": "[p_WB; yaw, pitch, roll; θ]"},
+            "v": _NUMS | {"description": "[ṗ_WB (NED, m/s); ω_B (body FRD, rad/s); θ̇]"},
+            "rotor_thrust_N": vec(4),
+            "q_WB": vec(4, "base attitude (w, x, y, z): what the plant integrates"),
+            "on_ground": BOOL, "crashes": INT, "touchdowns": INT,
+            "impact_speed_m_s": NUM | {"description": "latest touchdown's, m/s"},
+            "max_impact_speed_m_s": NUM,
+        })),
         "contacts": arr(_CONTACT), "slip_events": INT, "contact_losses": INT,
+        "inputs_saturated": INT, "inputs_nonfinite": INT,
     }, "full ground truth, decimated")),
     "run/end": TopicSpec("qmhil.run.End", _stamped("qmhil.run.End", {
         "duration_s": NUM, "wall_s": NUM | {"description": "wall time after the release, s"}, "steps": INT,
@@ -134,13 +153,28 @@ def plant_truth(ps: Any) -> dict[str, Any]:
     o = ps.object
     return {
         "object": {"p_W": o.p_W.tolist(), "v_W": o.v_W.tolist(), "q_WO": o.q_WO.tolist(), "mass_kg": o.mass_kg},
-        "vehicles": [{"q": v.q.tolist(), "v": v.v.tolist(), "rotor_thrust_N": v.rotor_thrust_N.tolist()}
-                     for v in ps.vehicles],
+        "vehicles": [{"q": v.q.tolist(), "v": v.v.tolist(), "rotor_thrust_N": v.rotor_thrust_N.tolist(),
+                      "q_WB": _q_wxyz(v), "on_ground": bool(v.on_ground), "crashes": int(v.crashes),
+                      "touchdowns": int(v.touchdowns), "impact_speed_m_s": float(v.impact_speed_m_s),
+                      "max_impact_speed_m_s": float(v.max_impact_speed_m_s)} for v in ps.vehicles],
         "contacts": [{"anchor_O": c.anchor_O.tolist(), "engaged": bool(c.engaged), "slipping": bool(c.slipping),
                       "f_e_W": c.f_e_W.tolist(), "f_n_N": float(c.f_n_N), "f_t_N": float(c.f_t_N),
                       "margin_N": float(c.margin_N)} for c in ps.contacts],
         "slip_events": int(ps.slip_events), "contact_losses": int(ps.contact_losses),
+        "inputs_saturated": int(ps.inputs_saturated), "inputs_nonfinite": int(ps.inputs_nonfinite),
     }
+
+
+def _q_wxyz(v: Any) -> list[float]:
+    """A vehicle state's base quaternion (w, x, y, z): its plant configuration's (x, y, z, w at 3:7), or of its
+    ZYX angles for a state built by hand without one."""
+    qp = getattr(v, "q_plant", None)
+    if qp is not None:
+        return [float(qp[6]), float(qp[3]), float(qp[4]), float(qp[5])]
+    hy, hp, hr = (0.5 * float(a) for a in v.q[3:6])
+    cy, sy, cp, sp, cr, sr = math.cos(hy), math.sin(hy), math.cos(hp), math.sin(hp), math.cos(hr), math.sin(hr)
+    return [cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr, cy * sp * cr + sy * cp * sr,
+            sy * cp * cr - cy * sp * sr]
 
 
 class RunTopics:
@@ -161,8 +195,8 @@ class RunTopics:
         where a contact or a counter changes."""
         self._tick_margin = math.inf  # smallest margin of the open window's ticks
         # the last emitted tick's flags and counters; before the first, what the metrics assume: all engaged
-        self._tick_last: tuple[int, list[bool], bool, int, int] | None = None
-        self._tick_pending: tuple[int, list[bool], bool, int, int] | None = None  # the open window's newest
+        self._tick_last: _Tick | None = None
+        self._tick_pending: _Tick | None = None  # the open window's newest
         self.metrics = metrics
         self._on_message = metrics.on_message
         self._plant = plant
@@ -216,11 +250,12 @@ class RunTopics:
             if e and m < margin:  # NaN never compares smaller: a diverged contact is skipped
                 margin = m
         t_ns = ps.t_ns
-        tick = (t_ns, engaged, bool(ps.env_in_contact), int(ps.slip_events), int(ps.contact_losses))
+        tick = (t_ns, engaged, bool(ps.env_in_contact), int(ps.slip_events), int(ps.contact_losses),
+                int(ps.ground_changes), ps)
         last = self._tick_last
         if last is None:
-            last = self._tick_last = (0, [True] * len(engaged), False, 0, 0)
-        if (k + 1) % self.tick_window == 0 or tick[1:] != last[1:]:
+            last = self._tick_last = (0, [True] * len(engaged), False, 0, 0, 0, None)
+        if (k + 1) % self.tick_window == 0 or tick[1:6] != last[1:6]:
             self._emit_tick(tick, margin)  # a window's end, or a contact or counter changed: at this very tick
         else:
             self._tick_margin = margin
@@ -260,11 +295,18 @@ class RunTopics:
             return None
         return functools.partial(self.mavlink, vehicle)
 
-    def _emit_tick(self, tick: tuple[int, list[bool], bool, int, int], margin: float) -> None:
-        t_ns, engaged, env, slips, losses = tick
+    def _emit_tick(self, tick: _Tick, margin: float) -> None:
+        t_ns, engaged, env, slips, losses, _, ps = tick
+        vs = ps.vehicles
         self.emit("truth/tick", t_ns, {
             "engaged": engaged, "margin_min_N": float(margin) if math.isfinite(margin) else None,
             "env_contact": env, "slip_events": slips, "contact_losses": losses,
+            "on_ground": [bool(v.on_ground) for v in vs],
+            "crashes": [int(v.crashes) for v in vs],
+            "touchdowns": [int(v.touchdowns) for v in vs],
+            "impact_speed_m_s": [float(v.impact_speed_m_s) for v in vs],
+            "inputs_saturated": int(ps.inputs_saturated),
+            "inputs_nonfinite": int(ps.inputs_nonfinite),
         })
         self._tick_last, self._tick_pending, self._tick_margin = tick, None, math.inf
 

@@ -86,7 +86,7 @@ class RunResult:
     links: list[dict[str, Any]] = field(default_factory=list)
     """Per vehicle: link state and counters, the mock's mode and counters (not part of ``summary.json``)."""
     diverged_at_s: float | None = None
-    """Scenario time at which the plant state went non-finite or unbounded; the run stopped there."""
+    """Scenario time at which the plant state went non-finite (the last-resort guard); the run stopped there."""
     autopilot_readback: dict[int, AutopilotParams] = field(default_factory=dict)
     """Per vehicle: the autopilot parameters its agent read back over MAVLink during the pre-roll."""
 
@@ -240,7 +240,9 @@ def run_scenario(sc: Scenario, *, duration_s: float | None = None, progress: Cal
                 w.pipe.pump(t_link)
                 torque[i, : m_arm[i]] = out.joint_torque_Nm
         if due_ap:
-            if not state_is_sane(ps):  # the closed loop blew up: stop here, keep what was recorded
+            # the last-resort guard: the plant stays finite for any input (saturated at its boundary, ground
+            # contacts, a singularity-free base), so this stops a run only if that failed; keep what was recorded
+            if not state_is_sane(ps, math.inf):
                 diverged_at = t_ns * 1e-9
                 break
             for i, w in enumerate(wires):

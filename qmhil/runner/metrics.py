@@ -9,8 +9,9 @@ Topics used (without the leading ``/``), each at the sampling its metric needs:
 * ``supervisor/allocation``: solve time (µs), feasibility, mass estimate;
 * ``truth/contacts`` and ``vehicle/<i>/status`` at the agent tick: true, desired, estimated contact force;
 * ``truth/tick`` of every plant tick (a message per agent period and per contact event, see the topic): grasp
-  engaged flags, smallest friction margin, environment contact, slip and contact-loss counters; its last ``t_ns``
-  is the run's duration;
+  engaged flags, smallest friction margin, environment contact, slip and contact-loss counters, each vehicle's
+  crash and touchdown counters with its latest impact speed (an event where a counter moves: ``crashes`` and
+  ``touchdowns``), the saturated / non-finite input counters; its last ``t_ns`` is the run's duration;
 * ``run/end``: the wall time of the run (for the real-time factor), absent in a killed run's recording.
 
 ``None`` in a numeric field (how the recorder writes NaN) counts as NaN; a summary value that is not finite
@@ -64,6 +65,13 @@ class MetricsAccumulator:
         self.m_hat: list[float | None] = []
         self.slip_events = 0
         self.contact_losses = 0
+        self.crashes: list[dict[str, Any]] = []
+        """Touchdowns faster than the vehicle's crash speed: vehicle, time (s), impact speed (m/s)."""
+        self.touchdowns: list[dict[str, Any]] = []
+        """Gentle touchdowns (landings), the same fields."""
+        self.inputs_saturated = 0
+        self.inputs_nonfinite = 0
+        self._ground_counts: list[tuple[int, int]] = []  # per vehicle (crashes, touchdowns) of the last tick
         self.last_tick_ns: int | None = None
         self.wall_s: float | None = None
         self._engaged: list[bool] = []
@@ -112,6 +120,10 @@ class MetricsAccumulator:
             **solve_time_fields(_np(self.solve_us)),
             "new_contacts_s": [round(x, 6) for x in self.new_contact_t],
             "final_mass_estimate_kg": self.m_hat[-1] if self.m_hat else None,
+            "crashes": list(self.crashes),
+            "touchdowns": list(self.touchdowns),
+            "inputs_saturated": int(self.inputs_saturated),
+            "inputs_nonfinite": int(self.inputs_nonfinite),
         }
         return {k: finite_or_none(v) for k, v in out.items()}
 
@@ -144,7 +156,29 @@ class MetricsAccumulator:
         self._env = env
         self.slip_events = int(p["slip_events"])
         self.contact_losses = int(p["contact_losses"])
+        crashes, touchdowns = p.get("crashes"), p.get("touchdowns")  # absent in recordings before they existed
+        if crashes is not None and touchdowns is not None:
+            self._on_ground_counts(t, crashes, touchdowns, p.get("impact_speed_m_s") or [])
+        self.inputs_saturated = int(p.get("inputs_saturated") or 0)
+        self.inputs_nonfinite = int(p.get("inputs_nonfinite") or 0)
         self.last_tick_ns = t_ns
+
+    def _on_ground_counts(self, t: float, crashes: list[int], touchdowns: list[int], impact: list[Any]) -> None:
+        """A crash / touchdown event for each vehicle whose counter moved since the previous tick."""
+        counts = self._ground_counts
+        while len(counts) < len(crashes):
+            counts.append((0, 0))
+        for i, (c, d) in enumerate(zip(crashes, touchdowns, strict=True)):
+            c0, d0 = counts[i]
+            if c == c0 and d == d0:
+                continue
+            speed = impact[i] if i < len(impact) else None
+            event = {"vehicle": i, "t_s": round(t, 6), "impact_speed_m_s": None if speed is None else float(speed)}
+            if c > c0:
+                self.crashes.append(event)
+            if d > d0:
+                self.touchdowns.append(dict(event))
+            counts[i] = (int(c), int(d))
 
     def _on_vehicle_status(self, i: int, t_ns: int, p: Mapping[str, Any]) -> None:
         if self._f_true is None:
@@ -241,4 +275,6 @@ def finite_or_none(v: Any) -> Any:
         return None
     if isinstance(v, list):
         return [finite_or_none(x) for x in v]
+    if isinstance(v, dict):
+        return {k: finite_or_none(x) for k, x in v.items()}
     return v

@@ -8,8 +8,9 @@ time ``t_run`` ≥ 0 only, i.e. after the plant released the team, up to the req
   published together with the truth sample);
 * force errors: each ``vehicle/<i>/status`` (desired and estimated force) vs the newest truth sample
   at or before it; "settled" excludes the first second and a second after every new contact;
-* friction margin, slips, contact losses, new contacts: the plant's running values in its last truth
-  sample (it tracks them over every physics step);
+* friction margin, slips, contact losses, new contacts, the vehicles' crashes and touchdowns (vehicle, time,
+  impact speed), saturated and non-finite inputs: the plant's running values in its last truth sample (it
+  tracks them over every physics step);
 * allocation: ``supervisor/allocation`` (feasibility, solve time, mass estimate);
 
 and, SITL only (:data:`SITL_KEYS`), over the same window (plant release → the last truth sample in it):
@@ -49,7 +50,8 @@ SUMMARY_KEYS = (
     "duration_s", "realtime_factor", "object_pos_err_rms_m", "object_pos_err_rms_last5s_m", "object_pos_err_max_m",
     "force_err_rms_n", "force_err_rms_settled_n", "estimator_err_rms_n", "lpf_baseline_err_rms_n", "slip_events",
     "contact_losses", "min_friction_margin", "allocation_infeasible_ticks", "allocation_solve_us_p50",
-    "allocation_solve_us_p99", "new_contacts_s", "final_mass_estimate_kg",
+    "allocation_solve_us_p99", "new_contacts_s", "final_mass_estimate_kg", "crashes", "touchdowns",
+    "inputs_saturated", "inputs_nonfinite",
 )  # fmt: skip
 SITL_KEYS = (*SUMMARY_KEYS, "loops", "latency_us", "mode_events", "failsafe_events")
 
@@ -149,6 +151,10 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
         **solve_time_fields(solve),
         "new_contacts_s": [round(x, 6) for x in new_contacts],
         "final_mass_estimate_kg": float(alloc[-1]["m_hat_kg"]) if alloc else None,
+        "crashes": [_ground_event(e) for e in last.get("crashes", ())] if last else [],
+        "touchdowns": [_ground_event(e) for e in last.get("touchdowns", ())] if last else [],
+        "inputs_saturated": int(last.get("inputs_saturated", 0)) if last else 0,
+        "inputs_nonfinite": int(last.get("inputs_nonfinite", 0)) if last else 0,
     }
     t_lo, t_hi = (truth[0]["t_ns"], truth[-1]["t_ns"]) if truth else (0, -1)
     t_release = truth[0]["t_ns"] - truth[0]["t_run_ns"] if truth else 0
@@ -217,6 +223,11 @@ def _events(status: dict[int, list[dict[str, Any]]], t_release_ns: int) -> dict[
     modes.sort(key=lambda e: (e["t_s"], e["vehicle"]))
     failsafes.sort(key=lambda e: (e["t_s"], e["vehicle"]))
     return {"mode_events": modes, "failsafe_events": failsafes}
+
+
+def _ground_event(e: dict[str, Any]) -> dict[str, Any]:
+    """A crash / touchdown of a truth sample as the in-process summary lists it."""
+    return {"vehicle": int(e["vehicle"]), "t_s": float(e["t_s"]), "impact_speed_m_s": float(e["impact_speed_m_s"])}
 
 
 def _released(t_ns: int, truth: list[dict[str, Any]]) -> bool:
