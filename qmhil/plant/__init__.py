@@ -2,6 +2,7 @@
 
 from qmhil.plant.physics import (
     ContactState,
+    GroundPoint,
     ObjectMocap,
     ObjectState,
     Plant,
@@ -15,6 +16,7 @@ from qmhil.plant.physics import (
 
 __all__ = [
     "ContactState",
+    "GroundPoint",
     "ObjectMocap",
     "ObjectState",
     "Plant",

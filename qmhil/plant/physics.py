@@ -35,6 +35,7 @@ from qmhil.model.rotors import RotorLayout, rotor_layout
 from qmhil.plant import _kernels as _k
 
 __all__ = [
+    "GroundPoint",
     "Plant",
     "PlantState",
     "VehicleState",
@@ -471,6 +472,21 @@ class Plant:
         for veh, vs in zip(self.vehicles, s.vehicles, strict=True):
             pin.framesForwardKinematics(veh.qm.model, veh.qm.data, vs.q)
             out.append(np.array(veh.qm.data.oMf[veh.qm.ee_frame].translation))
+        return out
+
+    def ground_points_W(self, s: PlantState) -> list[Arr]:
+        """Per vehicle, the world positions (P×3, NED) of its ground contact points (:class:`GroundPoint`, in the
+        order of ``vehicles[i].ground_points``): how far each is above (z < ground) or in the ground."""
+        x, lay, tm = self._pack(s), self._lay, self._team
+        data = tm.model.createData()
+        pin.forwardKinematics(tm.model, data, np.array(x[lay.qp]))
+        out = []
+        for i, veh in enumerate(self.vehicles):
+            rows = []
+            for gp in veh.ground_points:
+                m = data.oMi[gp.joint + tm.base_joints[i] - BASE_JOINT]
+                rows.append(m.rotation @ np.asarray(gp.p_J_m) + m.translation)
+            out.append(np.array(rows))
         return out
 
     def energy(self, s: PlantState) -> float:

@@ -135,14 +135,10 @@ def _compiled_pair() -> Callable[..., int] | None:
 
 
 def motor_commands(msg: Any, n_rotors: int = 4) -> np.ndarray:
-    """Motor commands in [0, 1] from HIL_ACTUATOR_CONTROLS (non-finite → 0)."""
-    return np.array([u if 0.0 <= u <= 1.0 else _unit_clip(u) for u in msg.controls[:n_rotors]], dtype=float)
-
-
-def _unit_clip(u: float) -> float:
-    """``min(max(u, 0.0), 1.0)`` of a float outside [0, 1], non-finite → 0 (inside: ``u`` itself, −0.0 too)."""
-    u = float(u)
-    return min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0
+    """The first ``n_rotors`` controls of HIL_ACTUATOR_CONTROLS as the autopilot sent them (nominally [0, 1]):
+    the plant saturates what lies outside, non-finite ones to 0, at its input and counts them
+    (:attr:`qmhil.plant.PlantState.inputs_saturated`, ``inputs_nonfinite``)."""
+    return np.array(msg.controls[:n_rotors], dtype=float)
 
 
 def armed(msg: Any) -> bool:

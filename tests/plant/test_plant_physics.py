@@ -76,3 +76,32 @@ def test_sensor_noise_is_seeded():
     a, _ = pl.sense(s, np.random.default_rng(7))
     b, _ = pl.sense(s, np.random.default_rng(7))
     np.testing.assert_array_equal(a[0].ft_S, b[0].ft_S)
+
+
+def test_the_grasp_contact_is_bounded_to_a_patch_around_the_grasp_point():
+    """The tangent plane is a contact only within the object's radius of the grasp point and that deep: an
+    end-effector far behind the plane (the vehicle fell past the object) or touching it far from the grasp is no
+    contact, and an anchor sliding off the patch releases."""
+    sc = _scenario(environment=EnvironmentConfig(ground=False))
+    pl = Plant(sc)
+    veh = pl.vehicles[0]
+    patch = pl.grasp_patch_m
+    assert patch == sc.object.size_m[0]
+    n_W, t = veh.normal_O, np.array([0.0, 0.0, 1.0])
+    R, p_o, z = np.eye(3), np.zeros(3), np.zeros(3)
+    g = p_o + veh.grasp_O
+    free = ContactState(veh.grasp_O.copy(), False, False, np.zeros(3), 0.0, 0.0, 0.0)
+
+    def touch(c, p_e):
+        return pl._grasp_contact(c, veh.normal_O, p_e, z, p_o, z, R, z, veh.grasp_O)
+
+    assert touch(free, g + 0.01 * n_W + 0.05 * t).engaged  # within the patch: a (re)touch
+    for p_e in (g + 2.0 * n_W, g + 1.5 * patch * n_W, g + 0.01 * n_W + 1.5 * patch * t):
+        out = touch(free, p_e)
+        assert not out.engaged and not out.f_e_W.any()
+    engaged = ContactState(veh.grasp_O + 0.09 * t, True, False, np.zeros(3), 0.0, 0.0, 0.0)
+    assert not touch(engaged, g + 2.0 * n_W).engaged  # pushed through the object: released
+    out = touch(engaged, g + 0.01 * n_W + 0.15 * t)  # sheared beyond the cone: slides, off the patch
+    assert not out.engaged and not out.f_e_W.any()
+    out = touch(engaged, g + 0.01 * n_W + 0.09 * t)  # the same contact held in place: pressed, in the patch
+    assert out.engaged and out.f_n_N == pytest.approx(sc.object.contact_stiffness_N_per_m * 0.01)

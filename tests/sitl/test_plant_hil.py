@@ -49,11 +49,22 @@ def test_hil_round_trip_through_the_mock_in_lockstep() -> None:
     np.testing.assert_allclose(est.q_WB, sensors[0].q_WB, atol=1e-6)
 
 
-def test_motor_commands_are_clipped_and_finite() -> None:
+def test_motor_commands_reach_the_plant_as_sent_and_it_saturates_and_counts_them() -> None:
     class Msg:
         controls = [float("nan"), 1.5, -0.2, 0.4] + [0.0] * 12
 
-    np.testing.assert_array_equal(motor_commands(Msg()), [0.0, 1.0, 0.0, 0.4])
+    u = motor_commands(Msg())
+    np.testing.assert_array_equal(u, [np.nan, 1.5, -0.2, 0.4])
+    sc = load_scenario(TRANSPORT)
+    plant = Plant(sc)
+    ps = initial_plant_state(sc, plant)
+    n = len(sc.vehicles)
+    motor = np.full((n, 4), 0.5)
+    motor[0] = u
+    out = plant.step(ps, motor, np.zeros((n, 2)))
+    assert (out.inputs_saturated, out.inputs_nonfinite) == (2, 1)
+    ref = plant.step(ps, np.vstack([[0.0, 1.0, 0.0, 0.4], motor[1:]]), np.zeros((n, 2)))
+    np.testing.assert_array_equal(out.vehicles[0].rotor_thrust_N, ref.vehicles[0].rotor_thrust_N)
 
 
 def test_divergence_is_detected() -> None:
