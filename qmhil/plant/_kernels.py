@@ -81,8 +81,8 @@ VF_LINK = 6
 # vi: per-vehicle integers
 VI_OFF, VI_NARM, VI_JBASE, VI_JEE, VI_FEE, VI_QAT = 0, 1, 2, 3, 4, 5  # VI_QAT: noise offset of attitude or −1
 VI_ZGYRO, VI_ZACC, VI_ZPOS, VI_ZVEL, VI_ZTH, VI_ZTHD, VI_ZFT = 6, 7, 8, 9, 10, 11, 12
-VI_OFFQ, VI_P0, VI_P1 = 13, 14, 15  # offset in the plant configuration; the vehicle's ground points [P0, P1)
-VI_SIZE = 16
+VI_P0, VI_P1 = 13, 14  # the vehicle's ground points [P0, P1)
+VI_SIZE = 15
 # ground points: gpi rows (team joint, vehicle); gpf rows (point in the joint frame (3), stiffness N/m, damping
 # N·s/m, largest damping slope the step takes there N·s/m)
 GP_K, GP_DAMP, GP_CMAX = 3, 4, 5
@@ -92,6 +92,9 @@ L_Q, L_V, L_A, L_THR, L_ANC, L_FE, L_OBJ, L_FENV, L_QP = range(9)
 L_FN, L_FT, L_MARGIN, L_ENG, L_SLIP, L_GND, L_CRASH, L_LAND, L_IMP, L_IMPMAX = range(9, 19)
 L_ENV, L_NSLIP, L_NLOSS, L_NSAT, L_NNAN, L_NGCH = range(19, 25)
 L_SIZE = 25
+# rl, the integrator's index array: block offsets of Q, V, A, QP, the team's nq, the number of vehicles, then
+# per vehicle (offset in q, offset in v, arm joints)
+RL_Q, RL_V, RL_A, RL_QP, RL_NQ, RL_N, RL_VEHICLES = range(7)
 
 
 # ----------------------------------------------------------------------------------------- small algebra
@@ -605,12 +608,15 @@ def _quat_integrate(q: Arr, w: Arr, dt: float, out: Arr) -> None:
 def _exp_right(q: Arr, iq: int, u0: float, u1: float, u2: float, out: Arr, io: int) -> None:
     """out[io:io+4] = q[iq:iq+4] ⊗ exp(u) (quaternions x, y, z, w as Pinocchio stores them; u a rotation vector
     in the body frame: Pinocchio's ``integrate`` of a Spherical joint), normalised."""
-    a = _norm3(u0, u1, u2)
-    if a < 1e-12:
-        bw, bx, by, bz = 1.0, 0.5 * u0, 0.5 * u1, 0.5 * u2
+    a2 = u0 * u0 + u1 * u1 + u2 * u2
+    if a2 < 2.5e-3:  # |u| < 0.05 rad (every step but a violent tumble's): the series, exact to rounding
+        sa = 0.5 - a2 * (1.0 / 48.0 - a2 * (1.0 / 3840.0 - a2 / 645120.0))
+        ca = 1.0 - a2 * (1.0 / 8.0 - a2 * (1.0 / 384.0 - a2 / 46080.0))
     else:
+        a = math.sqrt(a2)
         sa = math.sin(0.5 * a) / a
-        bw, bx, by, bz = math.cos(0.5 * a), u0 * sa, u1 * sa, u2 * sa
+        ca = math.cos(0.5 * a)
+    bw, bx, by, bz = ca, u0 * sa, u1 * sa, u2 * sa
     ax, ay, az, aw = q[iq], q[iq + 1], q[iq + 2], q[iq + 3]
     rw = aw * bw - ax * bx - ay * by - az * bz
     rx = aw * bx + ax * bw + ay * bz - az * by
@@ -625,8 +631,8 @@ def _dexpinv(u0: float, u1: float, u2: float, w0: float, w1: float, w2: float) -
     """J_r(u)⁻¹ w: the rate of the rotation vector u of q = q0 ⊗ exp(u) whose body angular velocity is w (the
     inverse right Jacobian of SO(3): w + ½ u × w + c u × (u × w), c = 1/θ² − (1 + cos θ)/(2θ sin θ))."""
     th2 = u0 * u0 + u1 * u1 + u2 * u2
-    if th2 < 1e-8:
-        c = 1.0 / 12.0 + th2 / 720.0
+    if th2 < 2.5e-3:  # |u| < 0.05 rad: the series, exact to rounding
+        c = 1.0 / 12.0 + th2 * (1.0 / 720.0 + th2 * (1.0 / 30240.0 + th2 / 1209600.0))
     else:
         th = math.sqrt(th2)
         c = 1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
@@ -636,76 +642,77 @@ def _dexpinv(u0: float, u1: float, u2: float, w0: float, w1: float, w2: float) -
 
 
 @njit(cache=True, error_model="numpy")
-def _retract(q0: Arr, u: Arr, scale: float, qout: Arr, vi: NDArray[np.int64]) -> None:
+def _retract(q0: Arr, u: Arr, scale: float, qout: Arr, rl: NDArray[np.int64]) -> None:
     """qout = q0 ⊕ scale·u over the team: vector-space coordinates q0 + scale·u, each base quaternion
     q0 ⊗ exp(scale·ω-part of u)."""
-    for iv in range(vi.shape[0]):
-        oq, ov = vi[iv, VI_OFFQ], vi[iv, VI_OFF]
+    for iv in range(rl[RL_N]):
+        b = RL_VEHICLES + 3 * iv
+        oq, ov = rl[b], rl[b + 1]
         for i in range(3):
             qout[oq + i] = q0[oq + i] + scale * u[ov + i]
         _exp_right(q0, oq + 3, scale * u[ov + 3], scale * u[ov + 4], scale * u[ov + 5], qout, oq + 3)
-        for k in range(vi[iv, VI_NARM]):
+        for k in range(rl[b + 2]):
             qout[oq + 7 + k] = q0[oq + 7 + k] + scale * u[ov + 6 + k]
 
 
 @njit(cache=True, error_model="numpy")
-def _stage_rates(u: Arr, scale: float, v: Arr, k_out: Arr, vi: NDArray[np.int64]) -> None:
+def _stage_rates(u: Arr, scale: float, v: Arr, k_out: Arr, rl: NDArray[np.int64]) -> None:
     """k_out = the rate of the local coordinates at the stage where they are scale·u and the velocity is v:
     v itself, except each base rotation's J_r(scale·u)⁻¹ ω."""
     for i in range(v.shape[0]):
         k_out[i] = v[i]
-    for iv in range(vi.shape[0]):
-        o = vi[iv, VI_OFF] + 3
+    for iv in range(rl[RL_N]):
+        o = rl[RL_VEHICLES + 3 * iv + 1] + 3
         k_out[o], k_out[o + 1], k_out[o + 2] = _dexpinv(scale * u[o], scale * u[o + 1], scale * u[o + 2],
                                                         v[o], v[o + 1], v[o + 2])
 
 
 @njit(cache=True, error_model="numpy")
-def rk4_stage(stage: int, acc: Arr, x: Arr, wq: Arr, wv: Arr, out: Arr, lay: NDArray[np.int64],
-              vi: NDArray[np.int64], dt: float) -> None:
+def rk4_stage(stage: int, acc: Arr, x: Arr, work: Arr, out: Arr, rl: NDArray[np.int64], dt: float) -> None:
     """RK4 bookkeeping after ABA call ``stage`` (1-4) returned ``acc``: the next call's configuration in row
-    ``stage − 1`` of ``wq`` and velocity in row ``stage − 1`` of ``wv``, and after the fourth the new plant
-    configuration, velocity, ZYX output configuration and the first call's acceleration into ``out``.
+    ``stage − 1`` of ``work`` and velocity in row ``stage + 2`` (first nv entries), and after the fourth the new
+    plant configuration, velocity, ZYX output configuration and the first call's acceleration into ``out``.
 
     Runge-Kutta-Munthe-Kaas on the base quaternions (each stage's configuration is q0 ⊕ u for local coordinates
     u integrated with the rates J_r(u)⁻¹ ω, see :func:`_stage_rates`), plain RK4 on the vector-space coordinates
-    (p, θ: q0 + u, rates v). ``wv`` rows: 0-2 the stage velocities v2-v4, 3-5 their local-coordinate rates
-    k2-k4, 6-7 the accelerations of calls 2 and 3."""
+    (p, θ: q0 + u, rates v). ``work`` rows (11 × nq): 0-2 the stage configurations of calls 2-4; then in their
+    first nv entries 3-5 the stage velocities v2-v4, 6-8 their local-coordinate rates k2-k4, 9-10 the
+    accelerations of calls 2 and 3. ``rl``: the block offsets and the vehicles' (:data:`RL_VEHICLES`)."""
     nv = acc.shape[0]
-    nq = wq.shape[1]
-    q0 = x[lay[L_QP]:lay[L_QP] + nq]
-    v0 = x[lay[L_V]:lay[L_V] + nv]
+    nq = rl[RL_NQ]
+    q0 = x[rl[RL_QP]:rl[RL_QP] + nq]
+    v0 = x[rl[RL_V]:rl[RL_V] + nv]
     half = 0.5 * dt
     if stage == 1:
-        a1 = out[lay[L_A]:lay[L_A] + nv]
+        a1 = out[rl[RL_A]:rl[RL_A] + nv]
         for i in range(nv):
             a1[i] = acc[i]
-            wv[0, i] = v0[i] + half * acc[i]
-        _retract(q0, v0, half, wq[0], vi)  # k1 = v0
-        _stage_rates(v0, half, wv[0], wv[3], vi)
+            work[3, i] = v0[i] + half * acc[i]
+        _retract(q0, v0, half, work[0], rl)  # k1 = v0
+        _stage_rates(v0, half, work[3, :nv], work[6], rl)
     elif stage == 2:
         for i in range(nv):
-            wv[6, i] = acc[i]
-            wv[1, i] = v0[i] + half * acc[i]
-        _retract(q0, wv[3], half, wq[1], vi)
-        _stage_rates(wv[3], half, wv[1], wv[4], vi)
+            work[9, i] = acc[i]
+            work[4, i] = v0[i] + half * acc[i]
+        _retract(q0, work[6], half, work[1], rl)
+        _stage_rates(work[6], half, work[4, :nv], work[7], rl)
     elif stage == 3:
         for i in range(nv):
-            wv[7, i] = acc[i]
-            wv[2, i] = v0[i] + dt * acc[i]
-        _retract(q0, wv[4], dt, wq[2], vi)
-        _stage_rates(wv[4], dt, wv[2], wv[5], vi)
+            work[10, i] = acc[i]
+            work[5, i] = v0[i] + dt * acc[i]
+        _retract(q0, work[7], dt, work[2], rl)
+        _stage_rates(work[7], dt, work[5, :nv], work[8], rl)
     else:
         sixth = dt / 6.0
-        a1 = out[lay[L_A]:lay[L_A] + nv]
-        vn = out[lay[L_V]:lay[L_V] + nv]
-        u = wv[0]  # v2 is spent: the scratch row of the combined local coordinates
+        a1 = out[rl[RL_A]:rl[RL_A] + nv]
+        vn = out[rl[RL_V]:rl[RL_V] + nv]
+        u = work[3]  # v2 is spent: the scratch row of the combined local coordinates
         for i in range(nv):
-            u[i] = v0[i] + 2.0 * wv[3, i] + 2.0 * wv[4, i] + wv[5, i]
-            vn[i] = v0[i] + sixth * (a1[i] + 2.0 * wv[6, i] + 2.0 * wv[7, i] + acc[i])
-        qn = out[lay[L_QP]:lay[L_QP] + nq]
-        _retract(q0, u, sixth, qn, vi)
-        _zyx_output(qn, x, out, lay, vi)
+            u[i] = v0[i] + 2.0 * work[6, i] + 2.0 * work[7, i] + work[8, i]
+            vn[i] = v0[i] + sixth * (a1[i] + 2.0 * work[9, i] + 2.0 * work[10, i] + acc[i])
+        qn = out[rl[RL_QP]:rl[RL_QP] + nq]
+        _retract(q0, u, sixth, qn, rl)
+        _zyx_output(qn, x, out, rl)
 
 
 @njit(cache=True, error_model="numpy")
@@ -736,19 +743,20 @@ def _unwrap(angle: float, prev: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _zyx_output(qn: Arr, x: Arr, out: Arr, lay: NDArray[np.int64], vi: NDArray[np.int64]) -> None:
+def _zyx_output(qn: Arr, x: Arr, out: Arr, rl: NDArray[np.int64]) -> None:
     """The output configuration [p; yaw, pitch, roll; θ] (the controller model's coordinates, at the team's
     velocity offsets) of the plant configuration ``qn``, yaw and roll unwrapped against the previous one's."""
-    qz, qz_prev = lay[L_Q], lay[L_Q]
-    for iv in range(vi.shape[0]):
-        oq, ov = vi[iv, VI_OFFQ], vi[iv, VI_OFF]
+    qz = rl[RL_Q]
+    for iv in range(rl[RL_N]):
+        b = RL_VEHICLES + 3 * iv
+        oq, ov = rl[b], rl[b + 1]
         for i in range(3):
             out[qz + ov + i] = qn[oq + i]
         yaw, pitch, roll = quat_xyzw_to_zyx(qn[oq + 3], qn[oq + 4], qn[oq + 5], qn[oq + 6])
-        out[qz + ov + 3] = _unwrap(yaw, x[qz_prev + ov + 3])
+        out[qz + ov + 3] = _unwrap(yaw, x[qz + ov + 3])
         out[qz + ov + 4] = pitch
-        out[qz + ov + 5] = _unwrap(roll, x[qz_prev + ov + 5])
-        for k in range(vi[iv, VI_NARM]):
+        out[qz + ov + 5] = _unwrap(roll, x[qz + ov + 5])
+        for k in range(rl[b + 2]):
             out[qz + ov + 6 + k] = qn[oq + 7 + k]
 
 

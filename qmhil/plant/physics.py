@@ -265,7 +265,7 @@ class Plant:
                              f"({lay.n}, 4) / ({lay.n}, {lay.max_arm})")
         x = self._pack(s)
         out = np.empty(lay.size)
-        model, data, fext, tau, wq, wv = tm.model, tm.data, tm.fext, tm.tau, tm.work_q, tm.work_v
+        model, data, fext, tau, work, wq, wv = tm.model, tm.data, tm.fext, tm.tau, tm.work, tm.work_q, tm.work_v
         q0, v0 = x[lay.qp], x[lay.v]
         pin.forwardKinematics(model, data, q0, v0)
         pin.updateFramePlacements(model, data)
@@ -274,11 +274,11 @@ class Plant:
                        self.object_inertia, self.object_inertia_inv, p.points_O, p.blocks, p.gpi, p.gpf, tm.oMi,
                        tm.oMf, tm.vel, tm.fext_rows, tau)
         # RK4 with the inputs held over the period (pin.aba returns a new array each call)
-        aba, rk, dt, off, vi = pin.aba, _k.rk4_stage, self.dt_s, lay.offsets, p.vi
-        rk(1, aba(model, data, q0, v0, tau, fext), x, wq, wv, out, off, vi, dt)
-        rk(2, aba(model, data, wq[0], wv[0], tau, fext), x, wq, wv, out, off, vi, dt)
-        rk(3, aba(model, data, wq[1], wv[1], tau, fext), x, wq, wv, out, off, vi, dt)
-        rk(4, aba(model, data, wq[2], wv[2], tau, fext), x, wq, wv, out, off, vi, dt)
+        aba, rk, dt, rl = pin.aba, _k.rk4_stage, self.dt_s, p.rl
+        rk(1, aba(model, data, q0, v0, tau, fext), x, work, out, rl, dt)
+        rk(2, aba(model, data, wq[0], wv[0], tau, fext), x, work, out, rl, dt)
+        rk(3, aba(model, data, wq[1], wv[1], tau, fext), x, work, out, rl, dt)
+        rk(4, aba(model, data, wq[2], wv[2], tau, fext), x, work, out, rl, dt)
         return self._unpack(out, t_next, mass, s, faults_applied)
 
     def load_kernels(self) -> None:
@@ -293,13 +293,12 @@ class Plant:
                        p.glob, p.vf, p.vi, self.object_inertia, self.object_inertia_inv, p.points_O, p.blocks, p.gpi,
                        p.gpf, tm.oMi, tm.oMf, tm.vel, tm.fext_rows, tm.tau)
         for stage in (1, 2, 3, 4):
-            _k.rk4_stage(stage, np.zeros(tm.model.nv), x, tm.work_q, tm.work_v, out, lay.offsets, p.vi, self.dt_s)
+            _k.rk4_stage(stage, np.zeros(tm.model.nv), x, tm.work, out, p.rl, self.dt_s)
         _k.sense(x, np.zeros(self._noise[0].size), lay.offsets, self._gravity, p.vi, lay.sense_offsets, tm.oMi,
                  tm.oMf, tm.vel, np.empty(lay.sense_size))
         tm.fext_rows[:] = 0.0
         tm.tau[:] = 0.0
-        tm.work_q[:] = 0.0
-        tm.work_v[:] = 0.0
+        tm.work[:] = 0.0
 
     def _pack(self, s: PlantState) -> Arr:
         """The state block of ``s`` (:class:`_Layout`): the previous step's output block when ``s`` is that
@@ -401,7 +400,7 @@ class Plant:
             for k, link in enumerate(veh.links):
                 vf[i, _k.VF_SIZE + _k.VF_LINK * k:_k.VF_SIZE + _k.VF_LINK * (k + 1)] = link
             vi[i, _k.VI_OFF], vi[i, _k.VI_NARM] = tm.offsets[i], veh.qm.n_arm
-            vi[i, _k.VI_OFFQ], vi[i, _k.VI_P0] = tm.offsets_q[i], len(gpi_rows)
+            vi[i, _k.VI_P0] = len(gpi_rows)
             for gp in veh.ground_points:  # the vehicle model's joint j is the team's j + (its base joint − 2)
                 gpi_rows.append((gp.joint + tm.base_joints[i] - BASE_JOINT, i))
                 gpf_rows.append((*gp.p_J_m, gp.stiffness_N_per_m, gp.damping_Ns_per_m, gp.slope_max_Ns_per_m))
@@ -416,7 +415,11 @@ class Plant:
         points = np.array(self._env_points_O, dtype=np.float64).reshape(-1, 3)
         gpi = np.array(gpi_rows, dtype=np.int64).reshape(-1, 2)
         gpf = np.array(gpf_rows, dtype=np.float64).reshape(-1, _k.GP_SIZE)
-        return _KernelParams(glob, vf, vi, points, blocks, gpi, gpf)
+        off = lay.offsets
+        rl = [off[_k.L_Q], off[_k.L_V], off[_k.L_A], off[_k.L_QP], tm.model.nq, lay.n]
+        for i, veh in enumerate(self.vehicles):
+            rl += [tm.offsets_q[i], tm.offsets[i], veh.qm.n_arm]
+        return _KernelParams(glob, vf, vi, points, blocks, gpi, gpf, np.array(rl, dtype=np.int64))
 
     # ------------------------------------------------------------------------------------- sensors
     def sense(self, s: PlantState, rng: np.random.Generator) -> tuple[list[VehicleSensors], ObjectMocap]:
@@ -671,6 +674,7 @@ class _KernelParams:
     blocks: Arr  # (b, 9) centre, half extents, stiffness, damping, μ
     gpi: NDArray[np.int64]  # (P, 2) vehicles' ground points: team joint, vehicle
     gpf: Arr  # (P, GP_SIZE) point in the joint frame, stiffness, damping, largest damper slope
+    rl: NDArray[np.int64]  # the integrator's offsets, _kernels.RL_*
 
 
 class _Team:
@@ -728,8 +732,11 @@ class _Team:
         for _ in range(model.njoints):
             self.fext.append(pin.Force.Zero())
         self.tau = np.zeros(model.nv)
-        self.work_q = np.zeros((3, model.nq))  # the RK4 stages' configurations (calls 2-4)
-        self.work_v = np.zeros((8, model.nv))  # their velocities, local-coordinate rates, a2, a3 (rk4_stage)
+        # the RK4 stages' configurations (calls 2-4), their velocities, local-coordinate rates, a2, a3 (rk4_stage)
+        self.work = np.zeros((11, model.nq))
+        self.work_q = (self.work[0], self.work[1], self.work[2])
+        nv = model.nv
+        self.work_v = (self.work[3, :nv], self.work[4, :nv], self.work[5, :nv])
         self.oMi = _se3_rows(self.data.oMi, model.njoints)
         self.oMf = _se3_rows(self.data.oMf, model.nframes)
         self.vel = _vec6_rows(self.data.v, model.njoints)
