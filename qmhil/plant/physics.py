@@ -1,11 +1,21 @@
 """The SITL plant: N quadrotor-manipulators, one grasped rigid object and the environment (DESIGN §3).
 
 Per vehicle: Pinocchio forward dynamics (ABA) of base + arm under rotor thrusts/torques (first-order motor
-lag), arm joint torques (limits, viscous friction), gravity and the grasp contact. The object is a 6-DOF
-rigid body. Each grasp is a point contact with the stiffness model (11), f_e = −K_o(p_e − p_o,i) plus a
+lag), arm joint torques (limits, viscous friction), gravity, the grasp contact and the ground. The object is a
+6-DOF rigid body. Each grasp is a point contact with the stiffness model (11), f_e = −K_o(p_e − p_o,i) plus a
 little damping, unilateral (it never pulls), with Coulomb stick/slip against μ: when the tangential force
-would exceed μ f_n the contact's anchor slides (a *slip event*). The environment (ground, blocks) are stiff
-penalty contacts with regularised Coulomb friction. Semi-implicit Euler at the plant rate.
+would exceed μ f_n the contact's anchor slides (a *slip event*); it is the grasp's tangent plane only within
+:attr:`Plant.grasp_patch_m` of the grasp point. The environment (ground, blocks) are stiff penalty contacts
+with regularised Coulomb friction for the object (semi-implicit Euler at the plant rate), and the ground for
+every vehicle's rotor hubs, landing-gear feet, arm joints and tip (:class:`GroundPoint`): a touchdown faster
+than the vehicle's ``crash_speed_m_s`` is a *crash*, a slower one a landing, each counted with its impact
+speed (:class:`VehicleState`).
+
+Nothing a controller sends makes the state non-finite: motor commands and joint torques are saturated at the
+plant's input to what the hardware can do (counted: :attr:`PlantState.inputs_saturated`, ``inputs_nonfinite``);
+the base rotation is a quaternion (no attitude is singular; the ZYX angles of ``VehicleState.q`` are derived
+output), integrated on the group (Runge-Kutta-Munthe-Kaas); every contact and joint-limit damper is held to
+what the explicit 1 kHz step takes on its effective mass (:data:`qmhil.plant._kernels.STEP_SHARE`).
 
 :class:`Plant` holds parameters only; :class:`PlantState` goes in and a new one comes out of :meth:`Plant.step`.
 Sensors are read with :meth:`Plant.sense` using the caller's seeded ``numpy.random.Generator``.
