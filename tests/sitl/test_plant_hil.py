@@ -75,3 +75,37 @@ def test_divergence_is_detected() -> None:
     v1 = dataclasses.replace(ps.vehicles[1], q=np.full_like(ps.vehicles[1].q, np.nan))
     bad = dataclasses.replace(ps, vehicles=(ps.vehicles[0], v1, ps.vehicles[2]))
     assert not _state_finite(bad) and _nonfinite_vehicles(bad) == [1]
+
+
+def test_the_sitl_plant_logs_every_crash_and_touchdown_and_its_summary_lists_them() -> None:
+    """The SITL plant's contact log sees every physics step: a vehicle dropped with its motors off is a crash
+    with its impact speed in the plant/truth message, and the SITL summary lists it as the in-process one."""
+    import json
+
+    from qmhil.bus import messages as bm
+    from qmhil.procs.plant import ContactLog, _truth
+    from qmhil.sitl.summary import SitlRecording, summarize
+
+    sc = load_scenario(TRANSPORT)
+    plant = Plant(sc)
+    ps = initial_plant_state(sc, plant)
+    n = len(sc.vehicles)
+    log = ContactLog(n)
+    motor = np.zeros((n, 4))  # the team drops from its hover, its feet ~0.3 m above the ground
+    truth = []
+    for k in range(1500):
+        ps = plant.step(ps, motor, np.zeros((n, 2)))
+        log.on_plant(ps)
+        if k % 10 == 9:
+            msg = _truth(ps.t_ns, "run", ps, log, 1.0, bm.LoopStats())
+            truth.append(json.loads(bm.encode(msg)))
+    assert sorted({e.vehicle for e in log.crashes}) == [0, 1, 2]
+    first = log.crashes[0]
+    assert 1.0 < first.impact_speed_m_s < 4.0 and 0.1 < first.t_s < 0.6
+    assert all(truth[-1]["vehicle_on_ground"]) and truth[-1]["crashes"][0]["vehicle"] == first.vehicle
+    s = summarize(SitlRecording(truth=truth, rx_ns={id(m): m["t_ns"] for m in truth}), n)
+    assert s["crashes"] == [{"vehicle": e.vehicle, "t_s": e.t_s, "impact_speed_m_s": e.impact_speed_m_s}
+                            for e in log.crashes]
+    assert s["touchdowns"] == [{"vehicle": e.vehicle, "t_s": e.t_s, "impact_speed_m_s": e.impact_speed_m_s}
+                               for e in log.touchdowns]
+    assert (s["inputs_saturated"], s["inputs_nonfinite"]) == (0, 0)
