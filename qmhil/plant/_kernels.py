@@ -1,8 +1,9 @@
 """Compiled arithmetic of :class:`qmhil.plant.physics.Plant`: the per-step glue around Pinocchio, in numba.
 
 One plant step is a few hundred floating-point operations on 3- and 4-vectors (grasp contacts with
-stick/slip, the object's semi-implicit Euler, the environment's penalty contacts, the motor lag and rotor
-wrench, the joint-torque model, the RK4 combinations), so numpy's per-call overhead costs far more than
+stick/slip, the object's semi-implicit Euler, the environment's penalty contacts, the vehicles' ground
+contacts and touchdowns, the motor lag and rotor wrench with the inputs' saturation, the joint-torque model,
+the RK4 (Munthe-Kaas on the base quaternions) combinations), so numpy's per-call overhead costs far more than
 the arithmetic. The plant therefore calls Pinocchio (forward kinematics, ABA) on one model of the whole
 team and does everything between those calls in the kernels below, on plain float64 arrays:
 
