@@ -342,9 +342,8 @@ class Plant:
         sc = out[lay.scalars].tolist()
         n = lay.n
         vs, cs = _new_vehicle_state, _new_contact_state
-        vehicles = tuple([vs(out[q], out[v], out[t], out[a], out[qp], sc[5 * n + i] != 0.0, int(sc[6 * n + i]),
-                             int(sc[7 * n + i]), sc[8 * n + i], sc[9 * n + i])
-                          for i, (q, v, t, a, qp) in enumerate(lay.vehicle_slices)])
+        vehicles = tuple([vs(out[q], out[v], out[t], out[a], out[qp], sc[g] != 0.0, int(sc[c]), int(sc[d]), sc[m],
+                             sc[mx]) for (q, v, t, a, qp), (g, c, d, m, mx) in lay.vehicle_slices_scalars])
         contacts = tuple([cs(out[an], sc[3 * n + i] != 0.0, sc[4 * n + i] != 0.0, out[fe], sc[i], sc[n + i],
                              sc[2 * n + i]) for i, (an, fe) in enumerate(lay.contact_slices)])
         po, vo, qo, wo, ao = lay.object_slices
@@ -813,6 +812,9 @@ class _Layout:
                                         slice(st[_k.L_QP] + oq, st[_k.L_QP] + oq + mq)))
             self.contact_slices.append((slice(st[_k.L_ANC] + 3 * i, st[_k.L_ANC] + 3 * i + 3),
                                         slice(st[_k.L_FE] + 3 * i, st[_k.L_FE] + 3 * i + 3)))
+        # each vehicle's slices with the indices of its ground scalars in the scalar list (_unpack)
+        self.vehicle_slices_scalars = [(sl, tuple(k * n + i for k in range(5, 10)))
+                                       for i, sl in enumerate(self.vehicle_slices)]
         ob = st[_k.L_OBJ]
         self.object_slices = (slice(ob, ob + 3), slice(ob + 3, ob + 6), slice(ob + 6, ob + 10),
                               slice(ob + 10, ob + 13), slice(ob + 13, ob + 16))
