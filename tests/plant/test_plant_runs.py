@@ -18,7 +18,7 @@ EVENT_KEYS = ("crashes", "touchdowns", "inputs_saturated", "inputs_nonfinite")
 
 
 def _run(out: Path, overrides: dict[str, object] | None = None) -> dict:
-    assert run_main(str(TRANSPORT), str(out), overrides=overrides, quiet=True) == 0  # 1 would be "diverged"
+    assert run_main(str(TRANSPORT), str(out), overrides=overrides, quiet=True, force=True) == 0  # 1 would be "diverged"
     return json.loads((out / "summary.json").read_text())
 
 

@@ -60,9 +60,10 @@ def test_a_team_that_cannot_engage_fails_with_the_link_states(monkeypatch):
         run_scenario(load_scenario(FIG5), duration_s=0.1)
 
 
-def test_a_diverging_loop_stops_the_run_cleanly(tmp_path):
-    # a contact 10^4x too stiff for the 1 kHz integrator: the plant blows up within milliseconds; the run
-    # stops there with a one-line message and exit 1, leaving a closed recording and a summary of what ran
+def test_an_absurd_contact_ends_in_an_outcome_not_a_blow_up(tmp_path):
+    # a contact 10^4x too stiff for the 1 kHz integrator ejects the sphere within milliseconds; the plant stays
+    # finite (bounded grasp patch, capped dampers, vehicles on the ground), the grasp watch sees the object leave
+    # and the run goes to its end, recording how it ended
     import json
     import subprocess
     import sys
@@ -71,13 +72,14 @@ def test_a_diverging_loop_stops_the_run_cleanly(tmp_path):
 
     out = tmp_path / "div"
     argv = [sys.executable, "-m", "qmhil.cli", "run", str(FIG5.parent / "transport.toml"), "--duration", "2",
-            "--out", str(out), "--quiet", "--set", "object.contact_stiffness_N_per_m=1e7"]
+            "--out", str(out), "--quiet", "--force", "--set", "object.contact_stiffness_N_per_m=1e7"]
     p = subprocess.run(argv, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 1, p.stderr
-    assert "diverged at t = " in p.stderr and "Traceback" not in p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1
+    assert p.returncode == 0, p.stderr
+    assert "Traceback" not in p.stderr
     s = json.loads((out / "summary.json").read_text())
-    assert 0.0 < s["duration_s"] < 2.0
+    assert s["duration_s"] == 2.0
+    assert s["outcome"] in ("dropped", "crashed", "set_down")
+    assert any(e["kind"] in ("tracking", "turned", "grasp_lost") for e in s["events"])
     assert info(out / "run.mcap")["closed_cleanly"]
 
 
