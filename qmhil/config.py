@@ -50,6 +50,7 @@ __all__ = [
     "TeamConfig",
     "Scenario",
     "load_scenario",
+    "read_toml",
     "scenario_from_dict",
     "scenario_to_dict",
 ]
@@ -357,17 +358,24 @@ class Scenario:
 def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario TOML file. ``overrides`` maps dotted paths to values (CLI flags)."""
     p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML: {e}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{p}: cannot read: {e}") from None
+    raw = read_toml(p)
     for key, value in (overrides or {}).items():
         _set_dotted(raw, key, value)
     return scenario_from_dict(raw, source=str(p))
+
+
+def read_toml(p: Path, where: str | None = None, error: type[Exception] = ConfigError) -> dict[str, Any]:
+    """The TOML file ``p`` as a dict; a missing, unreadable or invalid file raises ``error`` with one line that
+    starts with ``where`` (default: the path)."""
+    where = str(p) if where is None else where
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{where}: file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{where}: not valid TOML: {e}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{where}: cannot read: {e}") from None
 
 
 def scenario_from_dict(raw: Mapping[str, Any], source: str = "<dict>", *, derive_gains: bool = True) -> Scenario:

@@ -22,10 +22,12 @@ from qmhil.behavior.trajectory import (
     ObjectReference,
     Trajectory,
     Waypoints,
+    build_trajectory,
     circle,
     hold,
     line,
     make_trajectory,
+    max_reference_acceleration,
     min_jerk,
     waypoints,
 )
@@ -53,7 +55,9 @@ __all__ = [
     "circle",
     "hold",
     "line",
+    "build_trajectory",
     "make_trajectory",
+    "max_reference_acceleration",
     "min_jerk",
     "waypoints",
 ]

@@ -22,12 +22,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qmhil.rotations import quat_conj, quat_mul, quat_to_rot
+
+if TYPE_CHECKING:
+    from qmhil.config import Scenario, TrajectoryConfig
 
 __all__ = [
     "ObjectReference",
@@ -40,7 +43,9 @@ __all__ = [
     "line",
     "circle",
     "waypoints",
+    "build_trajectory",
     "make_trajectory",
+    "max_reference_acceleration",
     "min_jerk",
 ]
 
@@ -296,3 +301,36 @@ def _slerp_profile(qa: Vec, qb: Vec, s: float, ds_dt: float) -> tuple[Vec, Vec]:
     q = quat_mul(qa, np.concatenate(([math.cos(half)], math.sin(half) * axis)))
     omega_W = ds_dt * angle * (quat_to_rot(qa) @ axis)
     return q, omega_W
+
+
+def build_trajectory(tc: TrajectoryConfig, p0: Vec) -> Trajectory:
+    """The reference of a scenario's ``[behavior.trajectory]`` table, starting from the object's initial
+    position ``p0``."""
+    if tc.kind == "hold":
+        return make_trajectory("hold", p0=p0 if tc.target_W_m is None else np.asarray(tc.target_W_m))
+    if tc.kind == "line":
+        target = p0 if tc.target_W_m is None else np.asarray(tc.target_W_m, dtype=float)
+        return make_trajectory("line", p0=p0, p1=target, t0=tc.start_s, duration=tc.duration_s)
+    if tc.kind == "circle":
+        centre = p0 - np.array(_plane_axis(tc.plane)) * tc.radius_m
+        return make_trajectory("circle", center=centre, radius=tc.radius_m, period=tc.period_s, t0=tc.start_s,
+                               plane=tc.plane, ramp_s=tc.ramp_s)
+    pts = [(0.0, p0)] + [(w[0], p0 + np.asarray(w[1:], dtype=float)) for w in tc.waypoints]
+    return make_trajectory("waypoints", points=pts)
+
+
+def max_reference_acceleration(sc: Scenario, dt_s: float | None = None) -> float:
+    """The reference trajectory's largest acceleration (m/s²) over the scenario, sampled every ``dt_s``
+    (default: the supervisor period) from 0 to ``duration_s``."""
+    traj = build_trajectory(sc.behavior.trajectory, np.asarray(sc.object.initial_position_W_m, dtype=float))
+    dt = 1.0 / sc.rates.supervisor_hz if dt_s is None else dt_s
+    n = int(math.ceil(sc.duration_s / dt)) + 1
+    a_max = 0.0
+    for k in range(n):
+        a = traj(k * dt).a_W
+        a_max = max(a_max, float(math.sqrt(float(a[0]) ** 2 + float(a[1]) ** 2 + float(a[2]) ** 2)))
+    return a_max
+
+
+def _plane_axis(plane: str) -> tuple[float, float, float]:
+    return {"xy": (1.0, 0.0, 0.0), "xz": (1.0, 0.0, 0.0), "yz": (0.0, 1.0, 0.0)}[plane]

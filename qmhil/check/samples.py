@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from qmhil.behavior.trajectory import build_trajectory
 from qmhil.config import Scenario
 
 __all__ = ["DEFAULT_DT_S", "G_W", "WrenchSamples", "object_inertia_O", "sample_reference"]
@@ -67,8 +68,6 @@ class WrenchSamples:
 
 def sample_reference(sc: Scenario, dt_s: float = DEFAULT_DT_S) -> WrenchSamples:
     """Sample ``sc``'s reference every ``dt_s`` over [0, duration_s] (both ends included)."""
-    from qmhil.nodes.supervisor import build_trajectory  # the supervisor's own reference
-
     if not dt_s > 0.0:
         raise ValueError(f"dt_s must be positive, got {dt_s}")
     o = sc.object

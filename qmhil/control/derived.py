@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from qmhil.behavior.trajectory import max_reference_acceleration
 from qmhil.config import Scenario
 
 __all__ = [
@@ -104,7 +105,7 @@ def derived_values(sc: Scenario, explicit: Set[str] = frozenset()) -> dict[str, 
     fn_stab = float(np.min(grasp_limits(sc).fn_max_stable_N)) if sc.vehicles else math.inf
     fn_max = min(_spare_thrust_N(v) for v in sc.vehicles) if sc.vehicles else 30.0
     fn_min = min(max(fn_fric, min(max(fn_noise, GRIP_OVER_FRICTION * fn_fric), fn_stab)), fn_max)
-    a_max = _max_reference_accel(sc)
+    a_max = max_reference_acceleration(sc, dt_s=0.02)
     fn_min_set = sc.allocation.fn_min_N if "allocation.fn_min_N" in explicit else fn_min
     return {
         "agent.position_gain_per_s2": w_p**2,
@@ -159,23 +160,14 @@ def grasp_limits(sc: Scenario, margin: float | None = None) -> GraspLimits:
     admittance target, which a tangential force error moves against the tangential anchor by k1 f / k_hold:
     1/k_t = h / (m_L g) + k1 / k_hold. Checked against closed-loop runs (transport: 0.6 kg at μ 0.6, f_n 2.7 N
     against a bound of 2.96 N, held; 0.8 kg, f_n 3.6 N, and a 3.5 N squeeze of the 0.4 kg sphere diverged)."""
-    from qmhil.model.qm import build_qm_model  # Pinocchio: only when asked
-
     mg = STABILITY_MARGIN if margin is None else margin
     r = contact_radius_m(sc)
-    k_t = []
     g = sc.agent
     k_adm = g.tangent_hold_per_s / g.k1_m_per_Ns if g.tangent_hold_per_s > 0 else 0.0
+    k_t = []
     for v in sc.vehicles:
-        qm = build_qm_model(v)
-        m_L = qm.mass_kg
-        q = np.zeros(qm.nq)
-        for j, link in enumerate(v.links):
-            q[6 + j] = link.initial_rad
-        h = _hang_m(v)
-        compliance = h / (m_L * 9.81) + (1.0 / k_adm if k_adm > 0 else math.inf)
+        compliance = _hang_m(v) / (_vehicle_mass_kg(v) * 9.81) + (1.0 / k_adm if k_adm > 0 else math.inf)
         k_t.append(1.0 / compliance if compliance > 0 else math.inf)
-        del q
     kt = np.array(k_t)
     return GraspLimits(r, kt, kt * r / (1.0 + mg))
 
@@ -198,15 +190,6 @@ def friction_floor_N(sc: Scenario) -> Arr:
 
 
 # ---------------------------------------------------------------------------------------------- private
-def _max_reference_accel(sc: Scenario) -> float:
-    """The largest acceleration of the task's reference, sampled every 20 ms (m/s²)."""
-    from qmhil.nodes.supervisor import build_trajectory
-
-    traj = build_trajectory(sc.behavior.trajectory, np.asarray(sc.object.initial_position_W_m, dtype=float))
-    ts = np.arange(0.0, sc.duration_s + 1e-9, 0.02)
-    return max((float(np.linalg.norm(traj(float(t)).a_W)) for t in ts), default=0.0)
-
-
 def _hang_m(v) -> float:  # noqa: ANN001 (VehicleConfig)
     """How far below the vehicle's centroid its end-effector hangs at the grasp (the base is
     ``base_above_grasp_m`` above the grasp point; the centroid sits between base and arm by their masses)."""
@@ -217,10 +200,14 @@ def _hang_m(v) -> float:  # noqa: ANN001 (VehicleConfig)
     return max(v.base_above_grasp_m - z_c, 0.0)
 
 
+def _vehicle_mass_kg(v) -> float:  # noqa: ANN001 (VehicleConfig)
+    """Base and arm links: the QM's total mass (what Pinocchio's model of it sums to)."""
+    return float(v.base_mass_kg + sum(link.mass_kg for link in v.links))
+
+
 def _spare_thrust_N(v) -> float:  # noqa: ANN001 (VehicleConfig)
     total = 4.0 * v.rotors.max_thrust_per_rotor_N * (1.0 - THRUST_RESERVE)
-    weight = (v.base_mass_kg + sum(link.mass_kg for link in v.links)) * 9.81
-    return max(total - weight, 1.0)
+    return max(total - _vehicle_mass_kg(v) * 9.81, 1.0)
 
 
 def _object_inertia_kgm2(shape: str, size: tuple[float, float, float], mass: float) -> float:

@@ -131,9 +131,7 @@ class AgentLogic:
         yaw = float(cmd.yaw_d_rad)
         q = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
         torque = np.zeros(self.controller.n_arm)
-        last = st.last
-        ctrl = last if last is not None else None
-        return AgentOutput(q, 0.0, torque, np.zeros(3), np.zeros(3), ctrl)  # type: ignore[arg-type]
+        return AgentOutput(q, 0.0, torque, np.zeros(3), np.zeros(3), st.last)  # type: ignore[arg-type]
 
     def _hold(self, st: AgentState) -> AgentOutput:
         last = st.last

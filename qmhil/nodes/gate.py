@@ -38,8 +38,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from qmhil.behavior.trajectory import max_reference_acceleration
 from qmhil.config import Scenario
-from qmhil.nodes.supervisor import VehicleCommand, build_trajectory
+from qmhil.nodes.supervisor import VehicleCommand
 
 __all__ = ["REASONS", "CONTACT_DEFLECTIONS", "GateParams", "GateState", "SetpointGate"]
 
@@ -151,19 +152,6 @@ class SetpointGate:
         if math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) > p.contact_max_m:
             return "contact"
         return None
-
-
-def max_reference_acceleration(sc: Scenario, dt_s: float | None = None) -> float:
-    """The reference trajectory's largest acceleration (m/s²) over the scenario, sampled every supervisor
-    period (``dt_s``) from 0 to ``duration_s``."""
-    traj = build_trajectory(sc.behavior.trajectory, np.asarray(sc.object.initial_position_W_m, dtype=float))
-    dt = 1.0 / sc.rates.supervisor_hz if dt_s is None else dt_s
-    n = int(math.ceil(sc.duration_s / dt)) + 1
-    a_max = 0.0
-    for k in range(n):
-        a = traj(k * dt).a_W
-        a_max = max(a_max, float(math.sqrt(float(a[0]) ** 2 + float(a[1]) ** 2 + float(a[2]) ** 2)))
-    return a_max
 
 
 def _floats3(v: Any) -> tuple[float, float, float] | None:

@@ -31,11 +31,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from qmhil.behavior.trajectory import min_jerk
 from qmhil.config import Scenario
 
 __all__ = [
@@ -44,6 +45,7 @@ __all__ = [
     "SafetyEvent",
     "SafetyParams",
     "SafetyState",
+    "descent_duration_s",
     "descent_profile",
     "safety_params",
     "watch",
@@ -177,7 +179,8 @@ def watch(st: SafetyState, prm: SafetyParams, t_s: float, readings: Sequence[Gra
     elif mode == "hold" and t_s - t_mode >= prm.hold_s:
         mode, t_mode = "set_down", t_s
         events.append(SafetyEvent(t_s, "mode", None, "set_down"))
-    elif mode == "set_down" and hold_p is not None and t_s - t_mode >= _descent_time(hold_p[2], prm) + 0.5:
+    elif mode == "set_down" and hold_p is not None \
+            and t_s - t_mode >= descent_duration_s(hold_p[2], prm.rest_z_W_m, prm.set_down_speed_m_s) + 0.5:
         mode, t_mode = "release", t_s
         events.append(SafetyEvent(t_s, "mode", None, "release"))
     elif mode == "release" and t_s - t_mode >= prm.release_s:
@@ -195,23 +198,16 @@ def watch(st: SafetyState, prm: SafetyParams, t_s: float, readings: Sequence[Gra
                        tuple(slip), hold_p, tuple(events))
 
 
-def _descent_time(z0: float, prm: SafetyParams) -> float:
-    dz = abs(prm.rest_z_W_m - z0)
-    return 1.875 * dz / prm.set_down_speed_m_s
+def descent_duration_s(z0: float, z1: float, v_max: float) -> float:
+    """How long :func:`descent_profile` takes from z0 to z1: a minimum-jerk move peaks at 1.875 × its mean speed."""
+    return 1.875 * abs(z1 - z0) / v_max
 
 
 def descent_profile(z0: float, z1: float, t_s: float, v_max: float) -> tuple[float, float, float]:
-    """(z, ż, z̈) of a quintic from z0 to z1 whose peak speed is ``v_max``, ``t_s`` after its start."""
+    """(z, ż, z̈) of a minimum-jerk move from z0 to z1 whose peak speed is ``v_max``, ``t_s`` after its start."""
     dz = z1 - z0
     if abs(dz) < 1e-9:
         return z1, 0.0, 0.0
-    T = 1.875 * abs(dz) / v_max
-    s = min(max(t_s / T, 0.0), 1.0)
-    pos = 10 * s**3 - 15 * s**4 + 6 * s**5
-    vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
-    acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2
-    return z0 + dz * pos, dz * vel, dz * acc
-
-
-def with_events(st: SafetyState, *events: SafetyEvent) -> SafetyState:
-    return replace(st, events=st.events + tuple(events))
+    T = descent_duration_s(z0, z1, v_max)
+    s, ds, dds = min_jerk(t_s / T)
+    return z0 + dz * s, dz * ds / T, dz * dds / T**2

@@ -24,10 +24,11 @@ from qmhil.behavior import (
     ImpedanceParams,
     ObjectBehavior,
     ObjectReference,
-    make_trajectory,
+    build_trajectory,
+    min_jerk,
 )
-from qmhil.config import Scenario, TrajectoryConfig
-from qmhil.nodes.safety import GraspReading, SafetyState, descent_profile, safety_params, watch
+from qmhil.config import Scenario
+from qmhil.nodes.safety import GraspReading, SafetyState, descent_duration_s, descent_profile, safety_params, watch
 from qmhil.rotations import cross3, quat_to_rot
 
 __all__ = ["SupervisorLogic", "SupervisorState", "VehicleCommand", "ObjectEstimate", "build_trajectory"]
@@ -69,21 +70,7 @@ class VehicleCommand:
 class SupervisorState:
     behavior: AdaptiveState
     last_forces_O_W: Arr  # last feasible allocation (N×3), reused when a solve fails
-    safety: SafetyState = SafetyState()
-
-
-def build_trajectory(tc: TrajectoryConfig, p0: Arr):  # -> Trajectory
-    if tc.kind == "hold":
-        return make_trajectory("hold", p0=p0 if tc.target_W_m is None else np.asarray(tc.target_W_m))
-    if tc.kind == "line":
-        target = p0 if tc.target_W_m is None else np.asarray(tc.target_W_m, dtype=float)
-        return make_trajectory("line", p0=p0, p1=target, t0=tc.start_s, duration=tc.duration_s)
-    if tc.kind == "circle":
-        centre = p0 - np.array(_plane_axis(tc.plane)) * tc.radius_m
-        return make_trajectory("circle", center=centre, radius=tc.radius_m, period=tc.period_s, t0=tc.start_s,
-                               plane=tc.plane, ramp_s=tc.ramp_s)
-    pts = [(0.0, p0)] + [(w[0], p0 + np.asarray(w[1:], dtype=float)) for w in tc.waypoints]
-    return make_trajectory("waypoints", points=pts)
+    safety: SafetyState
 
 
 def _with_yaw_of(R: Arr, R_yaw: Arr) -> Arr:
@@ -97,10 +84,6 @@ def _with_yaw_of(R: Arr, R_yaw: Arr) -> Arr:
     dpsi = math.atan2(R_yaw[1, 0], R_yaw[0, 0]) - math.atan2(R[1, 0], R[0, 0])
     c, s = math.cos(dpsi), math.sin(dpsi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
-
-
-def _plane_axis(plane: str) -> tuple[float, float, float]:
-    return {"xy": (1.0, 0.0, 0.0), "xz": (1.0, 0.0, 0.0), "yz": (0.0, 1.0, 0.0)}[plane]
 
 
 class SupervisorLogic:
@@ -190,7 +173,7 @@ class SupervisorLogic:
         over those (DESIGN §6), and ``AllocationResult.feasible`` False then says the rest cannot hold it.
         ``readings`` (per vehicle): what the agents measure, for the grasp watch (:mod:`qmhil.nodes.safety`);
         without them only liveliness (``active``) and the object's own tracking are watched."""
-        sf = st.safety if st.safety.lost else SafetyState.initial(self.n)
+        sf = st.safety
         ref = self.reference(t_s, sf)
         grasping = [not lost and (active is None or bool(active[i])) for i, lost in enumerate(sf.lost)]
         bstate, wrench = self.behavior.step(st.behavior, ref, obj, f_ext_W, self.dt_s)
@@ -245,11 +228,10 @@ class SupervisorLogic:
         zero = np.zeros(3)
         back = p0 - prm.backoff_m * n_in
         z_land = prm.ground_z_W_m - prm.land_clearance_m
-        t_land = 1.875 * abs(z_land - back[2]) / prm.land_speed_m_s
-        if dt < prm.hold_s:  # back off (quintic over the hold time)
-            s = dt / prm.hold_s
-            w, wd = 10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / prm.hold_s
-            p, v = p0 + (back - p0) * w, (back - p0) * wd
+        t_land = descent_duration_s(back[2], z_land, prm.land_speed_m_s)
+        if dt < prm.hold_s:  # back off (minimum jerk over the hold time)
+            w, wd, _ = min_jerk(dt / prm.hold_s)
+            p, v = p0 + (back - p0) * w, (back - p0) * (wd / prm.hold_s)
             mode = "free"
         elif dt < 2 * prm.hold_s + t_land:
             z, vz, _ = descent_profile(back[2], z_land, dt - 2 * prm.hold_s, prm.land_speed_m_s)

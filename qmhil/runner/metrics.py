@@ -37,6 +37,7 @@ __all__ = [
     "finite_or_none",
     "force_error_fields",
     "object_error_fields",
+    "outcome_of",
     "rms",
     "solve_time_fields",
 ]
@@ -48,7 +49,6 @@ TOPICS = ("truth/tick", "truth/object", "truth/contacts", "object/reference", "s
 
 DROP_SPEED_M_S = 0.6
 """An object moving down faster than this (twice the set-down's bound) is falling: the outcome is ``dropped``."""
-OUTCOMES = ("completed", "set_down", "dropped", "crashed", "refused")
 
 
 class MetricsAccumulator:
@@ -139,15 +139,7 @@ class MetricsAccumulator:
         return {k: finite_or_none(v) for k, v in out.items()}
 
     def outcome(self) -> str:
-        """``crashed`` (a diverged plant or a vehicle's crash), ``dropped`` (the object fell), ``set_down`` (the safety
-        watch stopped the task and the object came down under control), else ``completed``."""
-        if self.crashed or self.crashes:
-            return "crashed"
-        if self.max_fall_speed > DROP_SPEED_M_S:
-            return "dropped"
-        if self.modes_seen - {"track"}:
-            return "set_down"
-        return "completed"
+        return outcome_of(self.crashed or bool(self.crashes), self.max_fall_speed, self.modes_seen)
 
     # ------------------------------------------------------------------------------------- per topic
     def ensure_vehicles(self, n: int) -> None:
@@ -269,6 +261,19 @@ def _num(x: Any) -> float:
 def _np(a: array[float]) -> np.ndarray:
     return np.frombuffer(a, dtype=np.float64) if len(a) else np.zeros(0)
 
+
+
+def outcome_of(crashed: bool, fall_speed_m_s: float, modes: set[str]) -> str:
+    """How a run ended: ``crashed`` (a diverged plant or a vehicle's crash), ``dropped`` (the object fell
+    faster than :data:`DROP_SPEED_M_S`), ``set_down`` (the safety watch left ``track``: the task stopped and
+    the object came down under control), else ``completed``."""
+    if crashed:
+        return "crashed"
+    if fall_speed_m_s > DROP_SPEED_M_S:
+        return "dropped"
+    if modes - {"track"}:
+        return "set_down"
+    return "completed"
 
 
 def object_error_fields(e: np.ndarray, t_s: np.ndarray) -> dict[str, float]:

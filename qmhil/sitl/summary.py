@@ -43,10 +43,10 @@ import numpy as np
 
 from qmhil.recording import Recording
 from qmhil.runner.metrics import (
-    DROP_SPEED_M_S,
     finite_or_none,
     force_error_fields,
     object_error_fields,
+    outcome_of,
     solve_time_fields,
 )
 
@@ -176,22 +176,15 @@ def summarize(rec: SitlRecording, n_vehicles: int, duration_s: float | None = No
 
 def _outcome(truth: list[dict[str, Any]], alloc: list[dict[str, Any]], crashed: bool = False) -> dict[str, Any]:
     """``outcome``, the events and the object's largest fall speed, by the in-process metrics' rules
-    (:meth:`qmhil.runner.metrics.MetricsAccumulator.outcome`)."""
+    (:func:`qmhil.runner.metrics.outcome_of`)."""
     fall = max((float(m["object_v_W"][2]) for m in truth if m.get("object_v_W") is not None), default=0.0)
     modes = {str(a.get("mode", "track")) for a in alloc}
     events = [{"t_s": round(float(e["t_s"]), 6), "kind": str(e["kind"]),
                "vehicle": None if e.get("vehicle", -1) < 0 else int(e["vehicle"]), "detail": str(e.get("detail", ""))}
               for a in alloc for e in a.get("events", ())]
     diverged = bool(truth) and not all(math.isfinite(x) for x in truth[-1]["object_p_W"])
-    if diverged or crashed:
-        outcome = "crashed"
-    elif fall > DROP_SPEED_M_S:
-        outcome = "dropped"
-    elif modes - {"track"}:
-        outcome = "set_down"
-    else:
-        outcome = "completed"
-    return {"outcome": outcome, "max_object_fall_speed_m_s": round(max(fall, 0.0), 4), "events": events}
+    return {"outcome": outcome_of(diverged or crashed, fall, modes),
+            "max_object_fall_speed_m_s": round(max(fall, 0.0), 4), "events": events}
 
 
 def _loop(msgs: list[dict[str, Any]], rx_ns: dict[int, int]) -> dict[str, Any] | None:

@@ -58,7 +58,7 @@ from typing import Any
 
 import numpy as np
 
-from qmhil.config import ConfigError, scenario_from_dict
+from qmhil.config import ConfigError, read_toml, scenario_from_dict
 from qmhil.sweep.variants import NAMED_AXES, Placement, canonical_axes
 
 __all__ = [
@@ -329,15 +329,7 @@ def _key(x: Any) -> str:
 
 # ---------------------------------------------------------------------------------------------- validation
 def _read_toml(grid: Path, p: Path, field_name: str = "") -> dict[str, Any]:
-    where = f"{grid}: {field_name}: {p}" if field_name else f"{p}"
-    try:
-        return tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise GridError(f"{where}: file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise GridError(f"{where}: not valid TOML: {e}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise GridError(f"{where}: cannot read: {e}") from None
+    return read_toml(p, f"{grid}: {field_name}: {p}" if field_name else f"{p}", GridError)
 
 
 def _known(p: Path, where: str, table: Mapping[str, Any], keys: set[str]) -> None:

@@ -9,10 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from qmhil.behavior.trajectory import max_reference_acceleration
 from qmhil.config import load_scenario
 from qmhil.control.qm_force import Telemetry
 from qmhil.nodes.agent import AgentLogic
-from qmhil.nodes.gate import REASONS, GateParams, SetpointGate, max_reference_acceleration
+from qmhil.nodes.gate import REASONS, GateParams, SetpointGate
 from qmhil.nodes.supervisor import ObjectEstimate, SupervisorLogic, VehicleCommand
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

@@ -18,11 +18,6 @@ N3 = np.array([[-1.0, 0, 0], [0.5, -0.866, 0], [0.5, 0.866, 0]])
 P3 = -0.1 * N3
 
 
-def _held(fn: float = 2.0) -> GraspReading:
-    """A reading where the measured force equals the desired one: f_e = −f_n n."""
-    return GraspReading(f_hat_W=None, f_d_W=None)
-
-
 def _reading(i: int, fn_meas: float, fn_des: float = 2.0) -> GraspReading:
     return GraspReading(f_hat_W=-fn_meas * N3[i], f_d_W=-fn_des * N3[i])
 
